@@ -140,15 +140,74 @@ def bench_step(mj_model, key_name, batch, n_steps, impl="jax"):
     }
 
 
+_DISABLE_BITS = {
+    "eulerdamp": mujoco.mjtDisableBit.mjDSBL_EULERDAMP,
+    "limit": mujoco.mjtDisableBit.mjDSBL_LIMIT,
+}
+
+
 def _variant(mj_model: mujoco.MjModel, **opts) -> mujoco.MjModel:
     m = copy.deepcopy(mj_model)
     for k, val in opts.items():
-        if k == "eulerdamp":
-            bit = int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
+        if k in _DISABLE_BITS:
+            bit = int(_DISABLE_BITS[k])
             m.opt.disableflags = (m.opt.disableflags & ~bit) | (0 if val else bit)
         else:
             setattr(m.opt, k, val)
     return m
+
+
+def _stages():
+    """The stages of ``mjx.step`` (forward.py of mujoco-mjx 3.17), in order."""
+    from mujoco.mjx._src import collision_driver, constraint, forward, smooth, solver
+
+    def kin(m, d):
+        return smooth.com_pos(m, smooth.kinematics(m, d))
+
+    def mass(m, d):
+        return smooth.factor_m(m, smooth.crb(m, d))
+
+    def velocity(m, d):
+        return forward.fwd_velocity(m, d)
+
+    def smooth_acc(m, d):
+        return forward.fwd_acceleration(m, forward.fwd_actuation(m, d))
+
+    return [
+        ("kinematics+com_pos", kin),
+        ("crb+factor_m", mass),
+        ("collision", collision_driver.collision),
+        ("make_constraint", constraint.make_constraint),
+        ("fwd_velocity (com_vel, rne, passive)", velocity),
+        ("actuation+acceleration", smooth_acc),
+        ("constraint solver", solver.solve),
+        ("euler", forward.euler),
+    ]
+
+
+def bench_stages(mj_model, key_name, batch, repeats=10):
+    """Milliseconds per batched call of each stage of ``mjx.step`` on a forwarded state.
+
+    Each stage is jitted on its own and timed (best of ``repeats`` calls) on the same
+    state, so the split says where one step's time goes; the sum exceeds the fused step
+    a little (dispatch per call, no cross-stage fusion).
+    """
+    m = mjx.put_model(mj_model)
+    d = _init_data(mj_model, m, batch, key_name, "jax")
+    d = jax.jit(jax.vmap(mjx.forward, in_axes=(None, 0)))(m, d)
+    rows = []
+    for label, fn in _stages():
+        f = jax.jit(jax.vmap(fn, in_axes=(None, 0)))
+        first, best = _time(f, m, d, repeats=repeats)
+        rows.append({"stage": label, "ms_per_batched_call": 1e3 * best, "compile_s": first})
+        print(f"stage {label:38s}: {1e3 * best:8.3f} ms per batch-{batch} call")
+    _, step_best = _time(jax.jit(jax.vmap(mjx.step, in_axes=(None, 0))), m, d, repeats=repeats)
+    return {
+        "batch": batch,
+        "stages": rows,
+        "step_ms": 1e3 * step_best,
+        "sum_of_stages_ms": sum(r["ms_per_batched_call"] for r in rows),
+    }
 
 
 def main(argv=None) -> int:
@@ -158,12 +217,12 @@ def main(argv=None) -> int:
     p.add_argument("--budget-s", type=float, default=170.0, help="stop adding measurements")
     p.add_argument(
         "--parts",
-        default="quantities,step,variants,warp",
-        help="comma-separated subset of quantities,step,variants,warp",
+        default="quantities,step,stages,variants,warp",
+        help="comma-separated subset of quantities,step,stages,variants,warp",
     )
     args = p.parse_args(argv)
     parts = set(args.parts.split(","))
-    if not parts <= {"quantities", "step", "variants", "warp"}:
+    if not parts <= {"quantities", "step", "stages", "variants", "warp"}:
         p.error(f"unknown --parts {args.parts!r}")
 
     backend = jax.default_backend()
@@ -246,7 +305,17 @@ def main(argv=None) -> int:
     if "step" in parts:
         step_at(var_batch)
 
-    # 2. solver settings and model variants, Atlas at the main batch
+    # 2. where one Atlas step's time goes (stage split), Atlas and humanoid
+    if "stages" in parts:
+        result["stages"] = {}
+        for name, mj_model, key in (("atlas", atlas_mj, "stand"), ("humanoid", humanoid_mj, None)):
+            if mj_model is None or time.perf_counter() > deadline:
+                skipped.append(f"stages {name}")
+                continue
+            result["stages"][name] = bench_stages(mj_model, key, var_batch)
+
+    # 3. solver settings and model variants, Atlas at the main batch
+    it1 = dict(iterations=1, ls_iterations=4)
     variants = [
         ("feet only", feet_mj, {}),
         ("noarmcollision", noarm_mj, {}),
@@ -255,6 +324,11 @@ def main(argv=None) -> int:
         ("iterations=4,ls=8", atlas_mj, dict(iterations=4, ls_iterations=8)),
         ("elliptic cone", atlas_mj, dict(cone=int(mujoco.mjtCone.mjCONE_ELLIPTIC))),
         ("eulerdamp on", atlas_mj, dict(eulerdamp=True)),
+        ("CG solver", atlas_mj, dict(solver=int(mujoco.mjtSolver.mjSOL_CG))),
+        ("iterations=1,ls=1", atlas_mj, dict(iterations=1, ls_iterations=1)),
+        ("iterations=1,ls=4, sparse M", atlas_mj, dict(jacobian=1, **it1)),
+        ("iterations=1,ls=4, joint limits off", atlas_mj, dict(limit=False, **it1)),
+        ("feet only, iterations=1,ls=4, limits off", feet_mj, dict(limit=False, **it1)),
     ]
     result["variants"] = {
         "batch": var_batch,
@@ -273,18 +347,29 @@ def main(argv=None) -> int:
         result["variants"]["results"].append(r)
         print(f"variant {label:30s}: {r.get('steps_per_s', float('nan')):10.3g} steps/s")
 
-    # 3. rigid-body quantities
+    # 4. the best setting at larger batches (does throughput still grow past 8192?)
+    if "variants" in parts and gpu and not args.quick:
+        for b in (16384, 32768):
+            if time.perf_counter() > deadline:
+                skipped.append(f"iterations=1,ls=4 batch {b}")
+                continue
+            r = bench_step(_variant(atlas_mj, **it1), "stand", b, n_steps)
+            r["label"] = f"iterations=1,ls=4 batch {b}"
+            result["variants"]["results"].append(r)
+            print(f"variant {r['label']:30s}: {r['steps_per_s']:10.3g} steps/s")
+
+    # 5. rigid-body quantities
     if "quantities" in parts:
         result["quantities"] = bench_quantities(atlas, q_batches, deadline, skipped)
         print(f"quantities single call: {result['quantities']['single_call_us']:.1f} us")
 
-    # 4. the rest of the batch sweep (humanoid only at the smallest and largest batch)
+    # 6. the rest of the batch sweep (humanoid only at the smallest and largest batch)
     if "step" in parts:
         rest = [b for b in step_batches if b != var_batch]
         for b in rest:
             step_at(b, humanoid=b in (min(rest), max(rest)))
 
-    # 4. Warp implementation (GPU, not differentiable), where it imports
+    # 7. Warp implementation (GPU, not differentiable), where it imports
     try:
         import mujoco_warp  # noqa: F401
 
