@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Runs the named benchmarks on a GPU machine of the device tool (see README "GPU").
 # Usage there: bash experiments/run_gpu_benches.sh OUTDIR "bench_vhip bench_qp ..." [SECONDS_EACH]
+# Extra arguments for one benchmark: ARGS_<name>, e.g. ARGS_bench_robot="--budget-s 400".
 # Installs the wheels carried in .whl/ (mujoco, mujoco-mjx, brax, ...) into /tmp/site first.
 set -u
 out=${1:?outdir}; names=${2:?names}; limit=${3:-150}
@@ -16,7 +17,9 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 for n in $names; do
     echo "=== $n (limit ${limit}s)"
     start=$(date +%s)
-    timeout "$limit" python3 "experiments/$n.py" --out "$out/$n.json" 2>&1 \
+    extra_var="ARGS_$n"
+    # shellcheck disable=SC2086
+    timeout "$limit" python3 "experiments/$n.py" --out "$out/$n.json" ${!extra_var:-} 2>&1 \
         | grep -v -e "Failed to import warp" -e "^W0000" | tail -25
     echo "=== $n rc=${PIPESTATUS[0]} $(( $(date +%s) - start ))s"
 done
