@@ -19,6 +19,8 @@ CONFIGS = {
     "scip-thesis": {"profile": "thesis", "formulation": "thesis", "strategy": "direct"},
     "scip-tight": {"profile": "thesis", "formulation": "tight", "strategy": "direct"},
     "scip-mccormick": {"profile": "thesis", "formulation": "tight", "strategy": "mccormick"},
+    # Contact-sequence search: Ipopt on fixed sequences, each point checked by SCIP.
+    "sequence": {"profile": "thesis", "formulation": "tight", "strategy": "sequence"},
 }
 
 
@@ -28,6 +30,7 @@ def machine() -> dict:
     return {
         "platform": platform.platform(),
         "cpu_count": os.cpu_count(),
+        "load_average_at_end": os.getloadavg(),
         "note": "CPU, 2 cores, shared with other jobs; times are solver-reported CPU seconds",
     }
 
@@ -88,6 +91,15 @@ def run_case(
             rec["max_violation"] = s["max_violation"]
         if "warm_start" in s:
             rec["warm_start"] = s["warm_start"]
+        if "sequence_search" in s:
+            ss = s["sequence_search"]
+            rec["sequence_search"] = {
+                "nlps_tried": len(ss["rounds"]),
+                "rejected_by_lp": ss["n_rejected_by_lp"],
+                "candidates": ss["n_candidates"],
+                "sequence": ss["rounds"][-1]["sequence"],
+                "scip_check": ss["rounds"][-1].get("scip_check"),
+            }
         if plan_out is not None and report["ok"]:
             doc["verification"] = {"ok": True, "worst": report["worst"]}
             pl.save_plan(doc, plan_out)

@@ -53,10 +53,13 @@ def plot(plan: dict, out: str, title: str | None = None) -> None:
     ax.set_zlabel("z (m)")
     ax.set_box_aspect((np.ptp(c[:, 0]) + 0.6, np.ptp(c[:, 1]) + 0.6, 1.2))
     s = plan["solver"]
+    scen = plan.get("scenario", {}).get("name", "")
     ax.set_title(
         title
-        or f"CoM trajectory and footholds ({s['name']}, first feasible "
-        f"{s['time_s']:.2f} s, T = {float(com.total_duration()):.2f} s)"
+        or f"{scen}: CoM trajectory and footholds\n{s['name']}, "
+        f"{s.get('first_feasible_heuristic')}: first feasible {s['time_s']:.2f} CPU s, "
+        f"T = {float(com.total_duration()):.2f} s",
+        fontsize=10,
     )
     ax.legend(loc="upper left")
     fig.tight_layout()

@@ -32,7 +32,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--time-limit", type=float, default=400.0, help="CPU s per solve")
     ap.add_argument("--scenarios", nargs="+", default=["1", "2"])
-    ap.add_argument("--configs", nargs="+", default=["scip-thesis", "scip-tight", "scip-mccormick"])
+    ap.add_argument("--configs", nargs="+", default=["scip-thesis", "scip-tight", "sequence"])
     ap.add_argument("--no-ipopt", action="store_true")
     ap.add_argument("--name", default="minlp_table_5_3")
     args = ap.parse_args(argv)

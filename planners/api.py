@@ -42,7 +42,8 @@ def plan(
         seed: SCIP permutation seed (performance variability, 5.7.3).
         verbose: show SCIP's log.
         check: run :func:`verify` and raise if the plan violates a constraint.
-        strategy: "direct" (SCIP on the MINLP) or "mccormick" (relaxation warm start).
+        strategy: "direct" (SCIP on the MINLP), "mccormick" (relaxation warm start) or
+            "sequence" (contact-sequence search, :mod:`jaxloco.planners.sequence`).
 
     Returns:
         A ``jaxloco.plan/1`` document (dict), with ``verification`` holding the report.

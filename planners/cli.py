@@ -35,9 +35,10 @@ def configure_parser(parser) -> None:
     parser.add_argument("--formulation", choices=["tight", "thesis"], default="tight")
     parser.add_argument(
         "--strategy",
-        choices=["direct", "mccormick"],
+        choices=["direct", "mccormick", "sequence"],
         default="direct",
-        help="SCIP on the MINLP (thesis) or the McCormick-relaxation warm start",
+        help="SCIP on the MINLP (thesis), the McCormick-relaxation warm start, or the "
+        "contact-sequence search (Ipopt on fixed sequences, checked by SCIP)",
     )
     parser.add_argument("--seed", type=int, default=None, help="SCIP permutation seed")
     parser.add_argument(

@@ -536,8 +536,10 @@ def solve_problem(
     """Solve a built problem; return the solution values and solver information.
 
     Args:
-        strategy: ``"direct"`` (SCIP on the MINLP, as in the thesis) or ``"mccormick"``
-            (McCormick-relaxation warm start, :mod:`jaxloco.planners.warmstart`).
+        strategy: ``"direct"`` (SCIP on the MINLP, as in the thesis), ``"mccormick"``
+            (McCormick-relaxation warm start, :mod:`jaxloco.planners.warmstart`) or
+            ``"sequence"`` (contact-sequence enumeration + Ipopt on the fixed-sequence NLP,
+            the point checked by SCIP on the original MINLP, :mod:`jaxloco.planners.sequence`).
 
     Raises:
         PlanningError: if SCIP proves infeasibility or stops without a feasible point.
@@ -573,16 +575,30 @@ def solve_problem(
         time_first = extra["time_s"]
         heuristic = extra["heuristic"]
         extra = {"warm_start": {"rounds": extra["rounds"]}}
+    elif strategy == "sequence":
+        from .sequence import solve_sequences
+
+        try:
+            values, extra = solve_sequences(problem, time_limit, verbose=verbose)
+        except PlanningError as e:
+            raise PlanningError(
+                f"no feasible plan for scenario {problem.scenario.name!r}: {e}"
+            ) from None
+        settings = {"ipopt": extra.pop("ipopt_options")}
+        time_first = extra.pop("time_s")
+        heuristic = extra.pop("heuristic")
+        extra = {"sequence_search": extra}
     else:
-        raise ValueError(f"strategy must be 'direct' or 'mccormick', got {strategy!r}")
+        raise ValueError(f"strategy must be 'direct', 'mccormick' or 'sequence', got {strategy!r}")
     wall = time.perf_counter() - t0
     if strategy == "direct":
         sol = m.getBestSol()
         values = {v.name: m.getSolVal(sol, v) for v in m.getVars()}
     info = {
-        "name": "SCIP",
+        "name": "SCIP" if strategy != "sequence" else "Ipopt (jaxloco sequence search, CasADi)",
         "version": str(m.version()),
         "status": m.getStatus() if strategy == "direct" else "feasible",
+        "checked_by": "SCIP checkSol (original problem)" if strategy == "sequence" else None,
         "time_s": time_first,
         "clock": "cpu",
         "wall_time_s": wall,

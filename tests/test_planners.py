@@ -298,6 +298,7 @@ def test_builtin_scenarios_load_with_dx():
     np.testing.assert_allclose(s2.regions[1].normal, [-0.198669, -0.097843, 0.975170], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_scenario1_fixed_timing_mccormick_warm_start():
     """Fixed timing keeps the given durations; the relaxation warm start returns a verified
     plan of the unmodified MINLP."""

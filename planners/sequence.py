@@ -1,0 +1,840 @@
+"""Contact-sequence decomposition of the MINLP of 5.4: enumerate sequences, solve NLPs.
+
+Strategy ``"sequence"`` of :func:`jaxloco.planners.plan`, a primal heuristic for the
+MINLP built by :func:`jaxloco.planners.minlp.build`:
+
+1. Enumerate the contact sequences (the binaries ``z``) that satisfy every constraint of
+   5.4.5 on ``z`` alone (at most one region (5.8), the ℓ1 switching rule (5.9), no two
+   consecutive swing pieces, no flight, initial and final contacts) and the implied
+   step-length and reachability cuts of the tight formulation; drop those without
+   footholds under the linear foothold rules (one LP per contact track, then one per
+   sequence, :func:`foothold_margin`); order them (fewest swing pieces, then fewest
+   re-steps in the same region, :func:`candidate_sequences`).
+2. For each sequence, solve the continuous part of the MINLP with ``z`` fixed, written
+   without the big-M disjunctions (only the assigned region's variables exist), with
+   Ipopt in three stages (:class:`SequenceNLP`): without the torque balance (5.3) from a
+   walking-like guess (a cheap kinematic filter); least squares on the torque-balance
+   residual under all other constraints (zero residual = feasible; a positive one rejects
+   the sequence); the full NLP from that point.
+3. Map the NLP point back to every variable of the MINLP (the inactive regions' local
+   variables are projected into their boxes), check it with SCIP's own feasibility check
+   on the original model (``checkSol``) and return it.
+
+Every plan therefore satisfies the unmodified MINLP (SCIP's tolerances) and then passes
+:func:`jaxloco.planners.verify`; the decomposition only changes how a first feasible point
+is searched for, not the problem. It is a heuristic: a sequence rejected by a local NLP
+solve is not proven infeasible, so the search is not complete.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import time
+
+import numpy as np
+
+from jaxloco import bezier
+
+log = logging.getLogger("jaxloco.planners")
+
+SWING = -1
+IPOPT_PER_SEQUENCE_S = 20.0  # CPU s of Ipopt per sequence before moving on
+# Feasibility problem (zero objective): constraint violation is what matters.
+IPOPT_OPTIONS = {
+    "tol": 1e-6,
+    "constr_viol_tol": 1e-9,
+    "mu_strategy": "adaptive",
+    # Successful solves take 50-400 iterations here; failing ones run into the thousands.
+    "max_iter": 600,
+}
+# Least-squares torque residual (sum of squared Bernstein coefficients, (m/s)^2 m^2 per unit
+# mass) below which the full NLP is solved from the least-squares point. Feasible sequences
+# reach ~1e-12 here; infeasible ones stop at 1e0-1e2.
+TORQUE_RESIDUAL_MAX = 1e-6
+RESIDUAL_MAX_ITER = 300  # the feasible scenario-2 sequence needs ~170 iterations
+KINEMATIC_MAX_ITER = 150  # kinematic stages that succeed take 5-40 iterations
+# Relaxed CoP distance bounds (m) tried when the full NLP fails after the kinematic stage.
+# Off by default: on scenario 2 it rescued no sequence that the direct solve missed and
+# doubled the time spent on sequences that fail.
+HOMOTOPY: tuple = ()
+
+
+def _contact_tracks(n_p: int, k0, kf, n_e: int, step_ok, hops) -> list[tuple[int, ...]]:
+    """All region/swing tracks of one contact over ``n_p`` pieces (5.4.5 on one contact)."""
+    out = []
+
+    def rec(track):
+        i = len(track)
+        if i == n_p:
+            out.append(tuple(track))
+            return
+        prev = track[-1]
+        opts = []
+        if i == n_p - 1 and kf is not None:
+            opts = [kf]
+        else:
+            opts = list(range(n_e)) + [SWING]
+        for o in opts:
+            if o == SWING:
+                if prev == SWING:
+                    continue  # no two consecutive swing pieces
+            elif prev != SWING and prev != o:
+                continue  # l1 rule: reassignment needs a swing piece
+            elif prev == SWING:
+                last = next((t for t in reversed(track) if t != SWING), None)
+                if last is not None and not step_ok[last, o]:
+                    continue  # step longer than delta_r_max
+            if o != SWING and kf is not None and np.isfinite(hops[o, kf]):
+                if (n_p - 1 - i) < 2 * hops[o, kf]:
+                    continue  # cannot reach the final region any more
+            elif o != SWING and kf is not None:
+                continue
+            rec(track + [o])
+
+    rec([k0 if k0 is not None else SWING])
+    return out
+
+
+def candidate_sequences(
+    scenario, max_sequences: int | None = None, lp_filter: bool = True
+) -> list[np.ndarray]:
+    """Contact sequences ``(P, J)`` (region index or ``SWING``) that satisfy 5.4.5.
+
+    Each contact's tracks obey (5.8), (5.9), no two consecutive swing pieces, the initial
+    and final contacts, the step-length/reachability cuts, and have footholds on their own
+    (an LP per track); pairs of tracks with a flight phase or with simultaneous regions
+    further than ``2 max_com_to_contact_distance`` apart are dropped.
+
+    Args:
+        scenario: the planning problem.
+        max_sequences: keep only the first ones of the order.
+        lp_filter: also drop sequences whose footholds fail the joint LP (cross-over rule
+            included, :func:`footholds_feasible`); :func:`solve_sequences` does that lazily.
+
+    Returns:
+        The sequences, ordered by fewest swing pieces, then fewest re-steps in the same
+        region, then the latest swing piece, then lexicographically (deterministic).
+    """
+    from .minlp import region_inf_distances
+
+    prm = scenario.parameters
+    n_p, n_e = scenario.num_pieces, len(scenario.regions)
+    dist = region_inf_distances(scenario)
+    step_ok = dist <= prm["delta_r_max"] + 1e-6
+    hops = np.full((n_e, n_e), np.inf)
+    for k in range(n_e):
+        hops[k, k], frontier = 0, [k]
+        while frontier:
+            nxt = []
+            for a in frontier:
+                for b in range(n_e):
+                    if step_ok[a, b] and not np.isfinite(hops[k, b]):
+                        hops[k, b] = hops[k, a] + 1
+                        nxt.append(b)
+            frontier = nxt
+    tracks = []
+    for j, ct in enumerate(scenario.contacts):
+        tr = _contact_tracks(n_p, ct.region, scenario.final_regions[j], n_e, step_ok, hops)
+        # footholds must exist for each contact on its own (one small LP per track)
+        tracks.append([t for t in tr if footholds_feasible(scenario, np.array(t)[:, None], [j])])
+    far = dist > 2 * prm["max_com_to_contact_distance"] + 1e-6
+    seqs = []
+    for combo in itertools.product(*tracks):
+        s = np.array(combo).T  # (P, J)
+        if not prm["allow_flight"] and np.any(np.all(s == SWING, axis=1)):
+            continue
+        ok = True
+        for i in range(n_p):
+            ks = [k for k in s[i] if k != SWING]
+            if any(far[a, b] for a in ks for b in ks):
+                ok = False
+                break
+        if ok and (not lp_filter or footholds_feasible(scenario, s)):
+            seqs.append(s)
+
+    def key(s):
+        n_swing = int(np.sum(s == SWING))
+        # a swing to the region the contact already stands in is a wasted step
+        resteps = 0
+        for j in range(s.shape[1]):
+            col = [k for k in s[:, j]]
+            for i in range(1, len(col) - 1):
+                if col[i] == SWING and col[i - 1] == col[i + 1]:
+                    resteps += 1
+        swing_pieces = [i for i in range(n_p) if np.any(s[i] == SWING)]
+        last_swing = max(swing_pieces) if swing_pieces else 0
+        return (n_swing, resteps, last_swing, tuple(s.ravel()))
+
+    seqs.sort(key=key)
+    return seqs[:max_sequences] if max_sequences else seqs
+
+
+def footholds_feasible(scenario, seq: np.ndarray, contacts=None) -> bool:
+    """Whether :func:`foothold_margin` is nonnegative (an LP feasibility check)."""
+    return foothold_margin(scenario, seq, contacts=contacts) >= 0.0
+
+
+def foothold_margin(scenario, seq: np.ndarray, cap: float = 0.1, contacts=None) -> float:
+    """Largest slack ``t <= cap`` with which footholds satisfy the linear foothold rules.
+
+    One LP over the footholds of ``seq``: every foothold in its region's polygon, each
+    step within ``delta_r_max - t`` per coordinate of the previous foothold (5.4.7 /
+    problem.jl Δr), and the cross-over rule with margin ``t`` at every piece after the
+    first. ``t < 0`` (returned as ``-inf``) means no footholds exist: the sequence is
+    infeasible for the MINLP. ``contacts`` names the contact of each column of
+    ``seq`` (default: all, in order); the cross-over rule needs both of its contacts.
+    """
+    from scipy.optimize import linprog
+
+    prm = scenario.parameters
+    n_p, n_c = seq.shape
+    contacts = list(range(len(scenario.contacts))) if contacts is None else list(contacts)
+    cols = 0
+    ref = np.empty((n_p, n_c), dtype=object)  # (region or None, column offset or fixed point)
+    for j, ct in enumerate(scenario.contacts[c] for c in contacts):
+        for i in range(n_p):
+            k = seq[i, j]
+            if i == 0 and ct.region is not None:
+                ref[i, j] = (None, ct.position)
+            elif i > 0 and k != SWING:
+                ref[i, j] = ref[i - 1, j]
+            else:
+                land = k if k != SWING else (seq[i + 1, j] if i + 1 < n_p else SWING)
+                if land == SWING:
+                    ref[i, j] = ("free", cols)
+                    cols += 3
+                else:
+                    ref[i, j] = (land, cols)
+                    cols += 2
+    if cols == 0:
+        return cap
+    tcol = cols  # the margin variable t is the last column
+    cols += 1
+
+    def affine(rf):
+        """World point of a foothold as (M (3, cols), m (3,))."""
+        mm, off = np.zeros((3, cols)), np.zeros(3)
+        kind, val = rf
+        if kind is None:
+            off = np.asarray(val, float)
+        elif kind == "free":
+            mm[:, val : val + 3] = np.eye(3)
+        else:
+            rg = scenario.regions[kind]
+            mm[:, val : val + 2] = rg.rotation[:, :2]
+            off = rg.translation.copy()
+        return mm, off
+
+    a_ub, b_ub = [], []
+    seen = set()
+    for j in range(n_c):
+        for i in range(n_p):
+            kind, val = ref[i, j]
+            if kind not in (None, "free") and (kind, val) not in seen:
+                seen.add((kind, val))
+                rg = scenario.regions[kind]
+                for h in range(len(rg.b)):
+                    row = np.zeros(cols)
+                    row[val : val + 2] = rg.A[h]
+                    a_ub.append(row)
+                    b_ub.append(rg.b[h])
+            if i > 0 and seq[i, j] == SWING:
+                m1, o1 = affine(ref[i, j])
+                m0, o0 = affine(ref[i - 1, j])
+                for a in range(3):
+                    a_ub.append(m1[a] - m0[a])
+                    a_ub[-1][tcol] = 1.0
+                    b_ub.append(prm["delta_r_max"] - (o1[a] - o0[a]))
+                    a_ub.append(m0[a] - m1[a])
+                    a_ub[-1][tcol] = 1.0
+                    b_ub.append(prm["delta_r_max"] + (o1[a] - o0[a]))
+    cross = scenario.crossover
+    if cross is not None and all(c in contacts for c in cross["contacts"]):
+        ja, jb = (contacts.index(c) for c in cross["contacts"])
+        e = np.asarray(cross["axis"], float)
+        for i in range(1, n_p):
+            ma, oa = affine(ref[i, ja])
+            mb, ob = affine(ref[i, jb])
+            a_ub.append(-(e @ (ma - mb)))
+            a_ub[-1][tcol] = 1.0
+            b_ub.append(-(scenario.crossover["min"] - e @ (oa - ob)))
+    if not a_ub:
+        return cap
+    cost = np.zeros(cols)
+    cost[tcol] = -1.0
+    bounds = [(None, None)] * (cols - 1) + [(None, cap)]
+    res = linprog(cost, A_ub=np.array(a_ub), b_ub=np.array(b_ub), bounds=bounds, method="highs")
+    return float(res.x[tcol]) if res.status == 0 else -np.inf
+
+
+class SequenceNLP:
+    """The continuous part of the MINLP for one fixed contact sequence (CasADi + Ipopt).
+
+    Variables: durations, CoM control points, one foothold per stance segment (local
+    coordinates of its region), CoP control points and forces (local frames) of stance
+    contacts. Constraints: those of :func:`jaxloco.planners.minlp.build` with ``z`` fixed.
+    """
+
+    def __init__(self, problem, seq: np.ndarray, torque_balance: bool = True):
+        import casadi as ca
+
+        self.problem, self.seq = problem, np.asarray(seq)
+        sc = problem.scenario
+        prm = sc.parameters
+        n_p, n_c = self.seq.shape
+        self._x, self._lbx, self._ubx, self._g, self._lbg, self._ubg = [], [], [], [], [], []
+        self._ca = ca
+
+        def var(shape, lb, ub):
+            lb = np.broadcast_to(np.asarray(lb, float), shape)
+            ub = np.broadcast_to(np.asarray(ub, float), shape)
+            out = np.empty(shape, dtype=object)
+            for idx in np.ndindex(*shape):
+                s = ca.SX.sym(f"x{len(self._x)}")
+                self._x.append(s)
+                self._lbx.append(float(lb[idx]))
+                self._ubx.append(float(ub[idx]))
+                out[idx] = s
+            return out
+
+        self._gname = []
+        self._torque_terms = []  # per piece: (c, ftot, [(p_j, f_j)]) for (5.3)
+        self._tau_cache: dict = {}
+
+        def bound(name, expr, lo, hi):
+            self._gname.append(name)
+            self._g.append(expr)
+            self._lbg.append(lo)
+            self._ubg.append(hi)
+
+        vb = np.vectorize(lambda v: v.getLbOriginal(), otypes=[float])
+        ub_ = np.vectorize(lambda v: v.getUbOriginal(), otypes=[float])
+        g = sc.gravity
+        d_p = prm["max_cop_distance"]
+        f_max = prm["max_force"]
+        if problem.timing == "variable":
+            lo, hi = problem.dt[0].getLbOriginal(), problem.dt[0].getUbOriginal()
+            dt = var((n_p,), lo, hi)
+            dtsq = dt * dt
+        else:
+            dt = np.array([float(x) for x in problem.dt], dtype=object)
+            dtsq = dt * dt
+        c = var((n_p, 4, 3), vb(problem.c), ub_(problem.c))
+        for a in range(3):
+            c[0, 0, a] = float(sc.com0[a])
+        for i in range(1, n_p):
+            c[i, 0] = c[i - 1, 3]
+        r = np.empty((n_p, n_c, 3), dtype=object)
+        u = np.empty((n_p, n_c, 2), dtype=object)
+        q = np.empty((n_p, n_c, 4, 2), dtype=object)
+        fbar = np.empty((n_p, n_c, 2, 3), dtype=object)
+        f = np.empty((n_p, n_c, 2, 3), dtype=object)
+        p = np.empty((n_p, n_c, 4, 3), dtype=object)
+        from .minlp import _bounds_box
+
+        r_lo, r_hi = _bounds_box(sc)
+        p_lo, p_hi = vb(problem.p[0, 0, 0]), ub_(problem.p[0, 0, 0])
+        for j, ct in enumerate(sc.contacts):
+            for i in range(n_p):
+                k = self.seq[i, j]
+                land = k if k != SWING else (self.seq[i + 1, j] if i + 1 < n_p else SWING)
+                if i == 0 and ct.region is not None:
+                    r[i, j] = ct.position.astype(object)
+                    u[i, j] = sc.regions[ct.region].to_local(ct.position)[:2].astype(object)
+                elif i > 0 and k != SWING:
+                    r[i, j], u[i, j] = r[i - 1, j], u[i - 1, j]
+                elif land != SWING:
+                    rg = sc.regions[land]
+                    v = rg.vertices_local
+                    u[i, j] = var((2,), v.min(0), v.max(0))
+                    for h in range(len(rg.b)):
+                        bound("poly", rg.A[h] @ u[i, j], -np.inf, float(rg.b[h]))
+                    r[i, j] = rg.rotation[:, :2] @ u[i, j] + rg.translation
+                    for a in range(3):
+                        bound("rbox", r[i, j][a], r_lo[a], r_hi[a])
+                else:
+                    r[i, j] = var((3,), r_lo, r_hi)
+                if i > 0 and k == SWING:
+                    for a in range(3):
+                        dr = r[i, j][a] - r[i - 1, j][a]
+                        bound("dr", dr, -prm["delta_r_max"], prm["delta_r_max"])
+                if k == SWING:
+                    f[i, j] = np.zeros((2, 3), dtype=object)
+                    p[i, j] = np.array([r[i, j]] * 4, dtype=object)
+                    continue
+                rg = sc.regions[k]
+                v = rg.vertices_local
+                q[i, j] = var((4, 2), v.min(0) - d_p, v.max(0) + d_p)
+                p[i, j] = q[i, j] @ rg.rotation[:, :2].T + rg.translation
+                for l in range(4):
+                    dq = q[i, j, l] - u[i, j]
+                    bound("cop", dq[0] * dq[0] + dq[1] * dq[1], -np.inf, d_p**2)
+                    for a in range(3):
+                        bound("pbox", p[i, j, l, a], p_lo[a], p_hi[a])
+                fbar[i, j] = var(
+                    (2, 3),
+                    [-rg.mu * f_max, -rg.mu * f_max, 0],
+                    [rg.mu * f_max, rg.mu * f_max, f_max],
+                )
+                f[i, j] = fbar[i, j] @ rg.rotation.T
+                for l in range(2):
+                    fx, fy, fz = fbar[i, j, l]
+                    bound("friction", fx * fx + fy * fy - rg.mu**2 * fz * fz, -np.inf, 0.0)
+        for i in range(n_p):
+            c1 = bezier.derivative(c[i])
+            c2 = bezier.derivative(c1)
+            ftot = sum(f[i, j] for j in range(n_c))
+            for l in range(2):
+                for a in range(3):
+                    bound("dyn", c2[l, a] - (g[a] + ftot[l, a]) * dtsq[i], 0.0, 0.0)
+            self._torque_terms.append(
+                (c[i], ftot, [(p[i, j], f[i, j]) for j in range(n_c) if self.seq[i, j] != SWING])
+            )
+            if torque_balance:
+                tau = self._tau(i)
+            for l in range(tau.shape[0] if torque_balance else 0):
+                for a in range(3):
+                    bound("torque", tau[l, a], 0.0, 0.0)
+            if i == 0:
+                for a in range(3):
+                    bound("v0", c1[0, a] - float(sc.comd0[a]) * dt[0], 0.0, 0.0)
+            if i == n_p - 1:
+                for a in range(3):
+                    bound("vf", c1[-1, a] - float(sc.final_com_velocity[a]) * dt[i], 0.0, 0.0)
+                    bound("af", c2[-1, a] - float(sc.final_com_acceleration[a]) * dtsq[i], 0, 0)
+            if i > 0:
+                c1p = bezier.derivative(c[i - 1])
+                for a in range(3):
+                    bound("C1", c1p[-1, a] * dt[i] - c1[0, a] * dt[i - 1], 0.0, 0.0)
+            for j in range(n_c):
+                for l in range(4):
+                    d = c[i, l] - r[i, j]
+                    bound(
+                        "com",
+                        sum(x * x for x in d),
+                        prm["min_com_to_contact_distance"] ** 2,
+                        prm["max_com_to_contact_distance"] ** 2,
+                    )
+            if i > 0:
+                for j1 in range(n_c):
+                    for j2 in range(j1 + 1, n_c):
+                        d = r[i, j1] - r[i, j2]
+                        bound(
+                            "feet",
+                            sum(x * x for x in d),
+                            prm["min_inter_contact_distance"] ** 2,
+                            np.inf,
+                        )
+                if sc.crossover is not None:
+                    ja, jb = sc.crossover["contacts"]
+                    e = sc.crossover["axis"]
+                    bound(
+                        "cross",
+                        sum(e[a] * (r[i, ja][a] - r[i, jb][a]) for a in range(3)),
+                        sc.crossover["min"],
+                        np.inf,
+                    )
+        self.dt, self.c, self.r, self.u, self.q, self.p, self.f, self.fbar = (
+            dt,
+            c,
+            r,
+            u,
+            q,
+            p,
+            f,
+            fbar,
+        )
+        self.x = ca.vertcat(*self._x)
+        self.lbx, self.ubx = np.array(self._lbx), np.array(self._ubx)
+        self._index = {self._x[n].name(): n for n in range(len(self._x))}
+        self._finish()
+
+    def _finish(self) -> None:
+        ca = self._ca
+        self.gexpr = ca.vertcat(
+            *[ca.SX(gi) if isinstance(gi, float | int) else gi for gi in self._g]
+        )
+        self.lbg, self.ubg = np.array(self._lbg, float), np.array(self._ubg, float)
+        self._solvers: dict = {}
+
+    def _tau(self, i: int):
+        """Bernstein coefficients of sum_j p_j x f_j - c x f_tot on piece i, (5.3)."""
+        if i not in self._tau_cache:
+            c, ftot, pf = self._torque_terms[i]
+            tau = -bezier.cross(c, ftot)
+            for p, f in pf:
+                tau = tau + bezier.cross(p, f)
+            self._tau_cache[i] = tau
+        return self._tau_cache[i]
+
+    def add_torque_balance(self) -> None:
+        """Add the torque-balance rows (5.3) to an NLP built with ``torque_balance=False``."""
+        if "torque" in self._gname:
+            return
+        for i in range(len(self._torque_terms)):
+            for x in self._tau(i).ravel():
+                self._gname.append("torque")
+                self._g.append(x)
+                self._lbg.append(0.0)
+                self._ubg.append(0.0)
+        self._finish()
+
+    def torque_residual(self):
+        """Sum of squared torque-balance coefficients over all pieces (an SX expression)."""
+        return sum(
+            float(0) + x * x for i in range(len(self._torque_terms)) for x in self._tau(i).ravel()
+        )
+
+    # -- helpers ---------------------------------------------------------------------
+    def _eval(self, arr, xs):
+        """Numeric value of an object array of SX expressions / floats at ``xs``."""
+        ca = self._ca
+        flat = [e for e in np.asarray(arr, dtype=object).ravel()]
+        fn = ca.Function(
+            "e",
+            [self.x],
+            [ca.vertcat(*[ca.SX(e) if not isinstance(e, ca.SX) else e for e in flat])],
+        )
+        return np.asarray(fn(xs)).reshape(np.asarray(arr, dtype=object).shape)
+
+    def initial_guess(
+        self, height: float = 0.95, dt0: float = 1.0, lateral: float = 0.15
+    ) -> np.ndarray:
+        """A walking-like start: CoM through the midpoints of the footholds (Catmull-Rom)."""
+        sc = self.problem.scenario
+        seq = self.seq
+        n_p, n_c = seq.shape
+        x0 = np.clip(np.zeros(len(self._x)), self.lbx, self.ubx)
+
+        def setv(sym, val):
+            if isinstance(sym, self._ca.SX) and sym.is_symbolic():
+                x0[self._index[sym.name()]] = val
+
+        for idx in np.ndindex(*self.u.shape):
+            sym = self.u[idx]
+            if isinstance(sym, self._ca.SX) and sym.is_symbolic():
+                # local coordinate: centre of the region, shifted to the contact's side
+                i, j, a = idx
+                k = seq[i, j] if seq[i, j] != SWING else seq[i + 1, j]
+                rg = sc.regions[k]
+                d = sc.regions[sc.final_regions[0] or 0].translation - sc.com0
+                d[2] = 0
+                d /= max(np.linalg.norm(d), 1e-9)
+                side = (sc.contacts[j].position - sc.com0) @ np.array([-d[1], d[0], 0.0])
+                target = rg.translation + np.sign(side) * lateral * np.array([-d[1], d[0], 0.0])
+                loc = np.clip(
+                    rg.to_local(target)[:2],
+                    rg.vertices_local.min(0) + 0.01,
+                    rg.vertices_local.max(0) - 0.01,
+                )
+                setv(sym, loc[a])
+        rv = self._eval(self.r, x0)
+        mid = rv.mean(axis=1) + np.array([0, 0, height])
+        b = [sc.com0] + [(mid[i] + mid[i + 1]) / 2 for i in range(n_p - 1)] + [mid[-1]]
+        b = np.array(b)
+        dts = (
+            np.full(n_p, dt0)
+            if self.problem.timing == "variable"
+            else np.array([float(x) for x in self.dt])
+        )
+        t = np.concatenate([[0], np.cumsum(dts)])
+        vel = np.zeros_like(b)
+        for n in range(1, n_p):
+            vel[n] = (b[n + 1] - b[n - 1]) / (t[n + 1] - t[n - 1])
+        vel[0] = sc.comd0
+        for i in range(n_p):
+            cp = [b[i], b[i] + vel[i] * dts[i] / 3, b[i + 1] - vel[i + 1] * dts[i] / 3, b[i + 1]]
+            for l in range(4):
+                for a in range(3):
+                    setv(self.c[i, l, a], cp[l][a])
+            if self.problem.timing == "variable":
+                setv(self.dt[i], dts[i])
+            c2 = bezier.derivative(bezier.derivative(np.array(cp)))
+            ftot = c2 / dts[i] ** 2 - sc.gravity
+            st = [j for j in range(n_c) if seq[i, j] != SWING]
+            for j in st:
+                rg = sc.regions[seq[i, j]]
+                fb = (ftot / len(st)) @ rg.rotation
+                fb[:, 2] = np.maximum(fb[:, 2], 0.0)
+                for l in range(2):
+                    for a in range(3):
+                        setv(self.fbar[i, j, l, a], fb[l, a])
+                loc = rg.to_local(rv[i, j])[:2]
+                for l in range(4):
+                    for a in range(2):
+                        setv(self.q[i, j, l, a], loc[a])
+        return np.clip(x0, self.lbx, self.ubx)
+
+    def _bounds(self, torque: bool, d_p: float | None):
+        lbg, ubg = self.lbg.copy(), self.ubg.copy()
+        names = np.array(self._gname)
+        if not torque:
+            lbg[names == "torque"], ubg[names == "torque"] = -np.inf, np.inf
+        if d_p is not None:
+            ubg[names == "cop"] = d_p**2
+        return lbg, ubg
+
+    def solve_homotopy(
+        self,
+        x0=None,
+        time_limit: float | None = None,
+        stages=HOMOTOPY,
+        verbose: bool = False,
+        kinematic_stage: bool = True,
+    ) -> dict:
+        """Solve the fixed-sequence NLP, through relaxed problems if needed (bounds only).
+
+        Stage 0 drops the torque balance (footholds and kinematics; if that fails the
+        sequence is given up). Then the full NLP from that point; if it fails, the torque
+        balance with the CoP distance bound relaxed to each ``d_p`` of ``stages`` in turn,
+        then the full NLP again. The returned point solves the unrelaxed NLP or has
+        ``max_violation = inf``.
+        """
+        t0 = time.process_time()
+        x = self.initial_guess() if x0 is None else x0
+        run = []
+
+        def stage(torque, d_p, x):
+            left = None if time_limit is None else time_limit - (time.process_time() - t0)
+            if left is not None and left <= 0.05:
+                return None
+            lbg, ubg = self._bounds(torque, d_p)
+            # one Ipopt instance per NLP: the per-stage CPU limit is the whole budget
+            res = self.solve(x, time_limit, verbose, lbg=lbg, ubg=ubg)
+            run.append(f"{res['status']} ({res['iterations']} it)")
+            return res
+
+        out = None
+        if kinematic_stage:
+            first = stage(False, None, x)
+        else:  # x0 already solves the NLP without the torque balance
+            first = {"x": x, "max_violation": 0.0}
+        if first is not None and first["max_violation"] <= 1e-6:
+            out = stage(True, None, first["x"])
+            if out is not None and out["max_violation"] > 1e-7 and stages:
+                x, out = first["x"], None
+                for d_p in stages:
+                    res = stage(True, d_p, x)
+                    if res is None or res["max_violation"] > 1e-6:
+                        res = None  # infeasible even relaxed: give the sequence up
+                        break
+                    x = res["x"]
+                else:
+                    out = stage(True, None, x)
+        if out is None or out["max_violation"] > 1e-7:
+            out = (out or {"x": x, "status": "stopped", "iterations": 0}) | {
+                "max_violation": np.inf
+            }
+        out["stages"] = run
+        out["time_s"] = time.process_time() - t0
+        return out
+
+    def solve(
+        self,
+        x0=None,
+        time_limit: float | None = None,
+        verbose: bool = False,
+        lbg=None,
+        ubg=None,
+        objective: str | None = None,
+        max_iter: int | None = None,
+    ) -> dict:
+        """One Ipopt solve; returns the point, status, iterations, CPU time and violation.
+
+        Args:
+            x0: start point (default :meth:`initial_guess`).
+            time_limit: Ipopt CPU limit (s).
+            lbg, ubg: constraint bounds (default the NLP's own; stages relax them).
+            objective: ``None`` (feasibility) or ``"torque_residual"`` (least squares on
+                the torque balance (5.3), :meth:`torque_residual`).
+            max_iter: Ipopt iteration cap (default ``IPOPT_OPTIONS``).
+        """
+        ca = self._ca
+        lbg = self.lbg if lbg is None else lbg
+        ubg = self.ubg if ubg is None else ubg
+        opts = {
+            "print_time": False,
+            "ipopt.print_level": 5 if verbose else 0,
+            "ipopt.sb": "yes",
+        } | {f"ipopt.{k}": v for k, v in IPOPT_OPTIONS.items()}
+        if time_limit is not None:
+            opts["ipopt.max_cpu_time"] = float(np.ceil(time_limit))
+        if objective == "torque_residual":
+            opts["ipopt.max_iter"] = RESIDUAL_MAX_ITER
+        if max_iter is not None:
+            opts["ipopt.max_iter"] = int(max_iter)
+        key = (verbose, opts.get("ipopt.max_cpu_time"), objective, opts.get("ipopt.max_iter"))
+        if key not in self._solvers:
+            f = self.torque_residual() if objective == "torque_residual" else 0
+            self._solvers[key] = ca.nlpsol(
+                "seq", "ipopt", {"x": self.x, "f": f, "g": self.gexpr}, opts
+            )
+        solver = self._solvers[key]
+        x0 = self.initial_guess() if x0 is None else x0
+        t0 = time.process_time()
+        res = solver(x0=x0, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
+        cpu = time.process_time() - t0
+        xs = np.asarray(res["x"]).ravel()
+        gv = np.asarray(res["g"]).ravel()
+        viol = max(
+            np.max(np.maximum(lbg - gv, gv - ubg), initial=0.0),
+            np.max(np.maximum(self.lbx - xs, xs - self.ubx), initial=0.0),
+        )
+        st = solver.stats()
+        return {
+            "x": xs,
+            "objective": float(res["f"]),
+            "status": st["return_status"],
+            "iterations": int(st.get("iter_count", -1)),
+            "time_s": cpu,
+            "max_violation": float(viol),
+        }
+
+    def minlp_values(self, xs: np.ndarray) -> dict:
+        """Values of every variable of the MINLP (``problem.model``) at the NLP point."""
+        prob, sc, seq = self.problem, self.problem.scenario, self.seq
+        n_p, n_c = seq.shape
+        n_e = len(sc.regions)
+        vals = {}
+
+        def put(sym_arr, num):
+            for idx in np.ndindex(*np.shape(sym_arr)):
+                v = sym_arr[idx]
+                if not isinstance(v, float | int):
+                    vals[v.name] = float(num[idx])
+
+        dt = self._eval(self.dt, xs).astype(float)
+        if prob.timing == "variable":
+            put(prob.dt, dt)
+            put(prob.dtsq, dt * dt)
+        z = np.zeros(prob.z.shape)
+        for i in range(n_p):
+            for j in range(n_c):
+                if seq[i, j] != SWING:
+                    z[i, j, seq[i, j]] = 1.0
+        put(prob.z, z)
+        cv = self._eval(self.c, xs)
+        rv = self._eval(self.r, xs)
+        pv = self._eval(self.p, xs)
+        fv = self._eval(self.f, xs)
+        put(prob.c, cv)
+        put(prob.r, rv)
+        put(prob.p, pv)
+        put(prob.f, fv)
+        m = prob.model
+        names = {v.name: v for v in m.getVars()}
+        for i in range(n_p):
+            for l in range(2):
+                for a in range(3):
+                    vals[f"ftot[{i},{l},{a}]"] = float(fv[i, :, l, a].sum())
+            for j in range(n_c):
+                if i > 0:
+                    for k in range(n_e):
+                        key = f"s[{i},{j}][{k}]"
+                        if key in names:
+                            vals[key] = abs(z[i, j, k] - z[i - 1, j, k])
+                for k, rg in enumerate(sc.regions):
+                    active = z[i, j, k] > 0.5
+                    fb = fv[i, j] @ rg.rotation if active else np.zeros((2, 3))
+                    for l in range(2):
+                        for a in range(3):
+                            vals[f"fbar{k}[{i},{j},{l},{a}]"] = float(fb[l, a])
+                    for a, x in enumerate(rg.to_local(rv[i, j])[:2]):
+                        nm = f"rbar{k}[{i},{j},{a}]"
+                        v = names[nm]
+                        vals[nm] = float(np.clip(x, v.getLbOriginal(), v.getUbOriginal()))
+                    for l in range(4):
+                        for a, x in enumerate(rg.to_local(pv[i, j, l])[:2]):
+                            nm = f"pbar{k}[{i},{j},{l},{a}]"
+                            v = names[nm]
+                            vals[nm] = float(np.clip(x, v.getLbOriginal(), v.getUbOriginal()))
+        return vals
+
+
+def check_in_scip(problem, values: dict) -> bool:
+    """SCIP's own feasibility check of a full assignment on the original MINLP."""
+    m = problem.model
+    sol = m.createSol()
+    for v in m.getVars():
+        m.setSolVal(sol, v, values[v.name])
+    return bool(m.checkSol(sol, printreason=False, completely=True, original=True))
+
+
+def solve_sequences(problem, time_limit: float | None = None, verbose: bool = False):
+    """Try contact sequences in order until one gives a feasible point of the MINLP.
+
+    Each sequence: the fixed-sequence NLP without the torque balance first (a fast
+    kinematic filter), then with it, through the CoP-distance homotopy of
+    :meth:`SequenceNLP.solve_homotopy`; a point is accepted only if SCIP's check of the
+    original MINLP passes.
+
+    Returns:
+        ``(values, info)``: every MINLP variable's value, and ``rounds`` (one entry per
+        sequence tried), ``time_s`` (CPU s, enumeration included), ``heuristic``.
+
+    Raises:
+        PlanningError: no sequence worked within the limit.
+    """
+    from .minlp import PlanningError
+
+    t_start = time.process_time()
+    seqs = candidate_sequences(problem.scenario, lp_filter=False)
+    rounds = []
+    n_lp = 0
+    for seq in seqs:
+        left = None if time_limit is None else time_limit - (time.process_time() - t_start)
+        if left is not None and left <= 0.1:
+            break
+        if not footholds_feasible(problem.scenario, seq):
+            n_lp += 1
+            continue
+        lim = IPOPT_PER_SEQUENCE_S if left is None else min(left, IPOPT_PER_SEQUENCE_S)
+        # Kinematic filter first: the NLP without the torque balance is cheaper to build.
+        kin = SequenceNLP(problem, seq, torque_balance=False)
+        res = kin.solve(kin.initial_guess(), lim, verbose, max_iter=KINEMATIC_MAX_ITER)
+        rnd = {
+            "sequence": seq.tolist(),
+            "stages": [f"{res['status']} ({res['iterations']} it)"],
+            "ipopt_time_s": res["time_s"],
+        }
+        rounds.append(rnd)
+        if res["max_violation"] > 1e-6:
+            rnd["max_violation"] = res["max_violation"]
+            log.info("sequence %s: %s", seq.T.tolist(), rnd["stages"])
+            continue
+        # Least-squares torque balance under the other constraints: zero residual means
+        # the sequence is feasible; a clearly positive one rejects it (elastic stage).
+        lsq = kin.solve(res["x"], lim, verbose, objective="torque_residual")
+        rnd["stages"].append(f"{lsq['status']} ({lsq['iterations']} it)")
+        rnd["ipopt_time_s"] += lsq["time_s"]
+        rnd["torque_residual"] = lsq["objective"]
+        if lsq["max_violation"] > 1e-6 or lsq["objective"] > TORQUE_RESIDUAL_MAX:
+            rnd["max_violation"] = np.inf
+            log.info("sequence %s: %s", seq.T.tolist(), rnd["stages"])
+            continue
+        nlp = kin
+        nlp.add_torque_balance()
+        res = nlp.solve_homotopy(lsq["x"], lim, verbose=verbose, kinematic_stage=False)
+        rnd |= {
+            "stages": rnd["stages"] + res["stages"],
+            "ipopt_time_s": rnd["ipopt_time_s"] + res["time_s"],
+            "max_violation": res["max_violation"],
+        }
+        log.info("sequence %s: %s", seq.T.tolist(), rnd["stages"])
+        if res["max_violation"] <= 1e-7:
+            values = nlp.minlp_values(res["x"])
+            rnd["scip_check"] = check_in_scip(problem, values)
+            if rnd["scip_check"]:
+                info = {
+                    "rounds": rounds,
+                    "heuristic": "sequence+ipopt",
+                    "n_candidates": len(seqs),
+                    "n_rejected_by_lp": n_lp,
+                    "ipopt_options": dict(IPOPT_OPTIONS),
+                }
+                return values, info | {"time_s": time.process_time() - t_start}
+    raise PlanningError(
+        f"sequence search: no feasible plan after {len(rounds)} NLPs "
+        f"({n_lp} sequences rejected by the foothold LP) of {len(seqs)} sequences"
+    )

@@ -1,0 +1,150 @@
+"""Tests for jaxloco.planners.sequence: the contact-sequence search strategy."""
+
+from __future__ import annotations
+
+import copy
+import itertools
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pyscipopt")
+pytest.importorskip("casadi")
+
+from jaxloco.planners import minlp  # noqa: E402
+from jaxloco.planners import scenario as sc_mod  # noqa: E402
+from jaxloco.planners import sequence as sq  # noqa: E402
+
+from jaxloco import planners as pl  # noqa: E402
+
+_TIME_LIMIT = 60.0  # CPU s; scenario 1 takes well under 1 s
+_VIOLATION = 1e-7  # accepted NLP constraint violation (as in solve_sequences)
+
+
+def _rules_ok(s: np.ndarray, k0, kf, n_e: int) -> bool:
+    """The contact rules of 5.4.5 written out directly on a (P, J) sequence."""
+    n_p, n_c = s.shape
+    if any(s[0, j] != k0[j] for j in range(n_c)) or any(s[-1, j] != kf[j] for j in range(n_c)):
+        return False
+    for i in range(n_p):
+        if np.all(s[i] == sq.SWING):
+            return False  # flight phase
+    for j in range(n_c):
+        for i in range(1, n_p):
+            a, b = s[i - 1, j], s[i, j]
+            if a == sq.SWING and b == sq.SWING:
+                return False  # two swing pieces in a row
+            # l1 norm of the indicator difference <= 1
+            za, zb = np.zeros(n_e), np.zeros(n_e)
+            if a != sq.SWING:
+                za[a] = 1
+            if b != sq.SWING:
+                zb[b] = 1
+            if np.abs(za - zb).sum() > 1:
+                return False
+    return True
+
+
+def test_candidate_sequences_scenario1_match_brute_force():
+    """Scenario 1's candidates are exactly the sequences that pass the rules (3^8 checked)."""
+    s1 = pl.load_scenario("1")
+    n_p, n_c, n_e = s1.num_pieces, len(s1.contacts), len(s1.regions)
+    k0 = [c.region for c in s1.contacts]
+    brute = set()
+    for flat in itertools.product([sq.SWING, *range(n_e)], repeat=n_p * n_c):
+        s = np.array(flat).reshape(n_p, n_c)
+        if _rules_ok(s, k0, list(s1.final_regions), n_e):
+            brute.add(s.tobytes())
+    got = {s.tobytes() for s in sq.candidate_sequences(s1)}
+    assert got == brute and len(got) == 2
+
+
+def test_candidate_sequences_scenario2_obey_rules_and_steps():
+    s2 = pl.load_scenario("2")
+    seqs = sq.candidate_sequences(s2, max_sequences=200, lp_filter=False)
+    assert seqs
+    dist = minlp.region_inf_distances(s2)
+    k0 = [c.region for c in s2.contacts]
+    for s in seqs:
+        assert _rules_ok(s, k0, list(s2.final_regions), len(s2.regions))
+        for j in range(s.shape[1]):
+            track = [k for k in s[:, j] if k != sq.SWING]
+            for a, b in zip(track, track[1:], strict=False):
+                assert dist[a, b] <= s2.parameters["delta_r_max"] + 1e-6
+
+
+def test_foothold_lp_rejects_too_long_step():
+    """E1 -> E2 -> E4 without a re-step: the right foot reaches x <= 0.723 on E2, and E4
+    starts at x = 1.5, more than delta_r_max = 0.7 away."""
+    s2 = pl.load_scenario("2")
+    sw = sq.SWING
+    direct = np.array([[0, 0], [sw, 0], [1, sw], [sw, 1], [3, sw], [3, 3], [3, 3], [3, 3],
+                       [3, 3], [3, 3]])  # fmt: skip
+    assert not sq.footholds_feasible(s2, direct)
+    s1 = pl.load_scenario("1")
+    assert sq.footholds_feasible(s1, np.array([[0, 0], [sw, 0], [1, sw], [1, 1]]))
+    # Without Δr the long step is fine: the LP is what rejects it.
+    d = copy.deepcopy(s2.raw)
+    d["parameters"]["delta_r_max"] = 2.0
+    assert sq.footholds_feasible(sc_mod.parse_scenario(d), direct)
+
+
+@pytest.fixture(scope="module")
+def seq_solved():
+    """Scenario 1, variable timing, one sequence search shared by the tests below."""
+    s1 = pl.load_scenario("1")
+    prob = minlp.build(s1, "variable")
+    sol = minlp.solve_problem(prob, time_limit=_TIME_LIMIT, strategy="sequence")
+    return prob, sol
+
+
+def test_scenario1_sequence_strategy_verified(seq_solved):
+    prob, sol = seq_solved
+    doc = pl.make_plan(prob, sol)
+    report = pl.verify(doc)
+    assert report["ok"], pl.format_report(report)
+    s = doc["solver"]
+    assert s["first_feasible_heuristic"] == "sequence+ipopt"
+    assert s["settings"]["strategy"] == "sequence"
+    assert s["checked_by"].startswith("SCIP checkSol")
+    rounds = s["sequence_search"]["rounds"]
+    assert rounds[-1]["scip_check"] and rounds[-1]["max_violation"] <= _VIOLATION
+    assert all(0.6 - 1e-6 <= p["duration"] <= 1.5 + 1e-6 for p in doc["pieces"])
+
+
+def test_sequence_values_are_a_complete_minlp_point(seq_solved):
+    """The NLP point maps to a complete assignment of the MINLP that SCIP accepts; a
+    perturbed copy (one CoM control point moved 5 cm) is rejected by SCIP."""
+    prob, sol = seq_solved
+    seq = np.where(sol["z"].sum(axis=2) > 0, sol["z"].argmax(axis=2), sq.SWING)
+    nlp = sq.SequenceNLP(prob, seq)
+    res = nlp.solve_homotopy(time_limit=_TIME_LIMIT)
+    assert res["max_violation"] <= _VIOLATION
+    vals = nlp.minlp_values(res["x"])
+    assert set(vals) == {v.name for v in prob.model.getVars()}
+    assert sq.check_in_scip(prob, vals)
+    bad = dict(vals)
+    bad[prob.c[1, 2, 0].name] += 0.05
+    assert not sq.check_in_scip(prob, bad)
+    # The least-squares objective is the squared torque-balance residual: ~0 at the
+    # feasible point, positive at the walking guess (which ignores (5.3)).
+    import casadi as ca
+
+    resid = ca.Function("r", [nlp.x], [nlp.torque_residual()])
+    assert float(resid(res["x"])) < 1e-10
+    assert float(resid(nlp.initial_guess())) > 1e-3
+
+
+def test_scenario1_fixed_timing_sequence_keeps_durations():
+    s1 = pl.load_scenario("1")
+    doc = pl.plan(s1, "fixed", strategy="sequence", time_limit=_TIME_LIMIT)
+    np.testing.assert_allclose([p["duration"] for p in doc["pieces"]], s1.fixed_durations)
+    assert pl.verify(doc)["ok"]
+
+
+def test_sequence_strategy_infeasible_scenario_raises():
+    """CoM 1.3 m above the feet: no sequence can satisfy the 1.05 m limit."""
+    d = copy.deepcopy(pl.load_scenario("1").raw)
+    d["initial"]["com"][2] = 1.3
+    with pytest.raises(pl.PlanningError, match="no feasible plan"):
+        pl.plan(sc_mod.parse_scenario(d), "variable", strategy="sequence", time_limit=20)
