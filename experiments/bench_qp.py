@@ -1,17 +1,20 @@
 """Benchmark of jaxloco.qp on whole-body-control-sized QPs (issue 5).
 
-Problems: random Atlas-like WBC QPs (``jaxloco._qp_problems.wbc_problem``: 36 joint
-accelerations + 32 contact weights, 6 momentum + 6 hard-task equalities, 4
-inequalities, 0 ≤ ρ ≤ ρ_max, dense P from soft tasks weighted 10 / 1 / 1e-3).
+Problems: the real momentum controller's QPs for Atlas
+(``jaxloco._qp_problems.atlas_wbc_problems``: 36 joint accelerations + 32 contact
+weights, 6 centroidal-dynamics equalities, 0 ≤ ρ ≤ ρ_max, at perturbed standing states and
+one 2 ms tick later), and random Atlas-like WBC QPs (``wbc_problem``: + 6 hard-task
+equalities, 4 inequalities, weights 10 / 1 / 1e-3).
 
-Measured on the current JAX backend:
-* solves/s versus batch size for jaxloco (cold start, and warm start from the previous
-  tick's solution of a perturbed problem) and qpax 0.1.4 (batched JAX interior point),
-  same problems, same device, same dtype;
-* single-solve latency (batch 1, median and p99), cold and warm;
+Measured on the current JAX backend, same problems, device and dtype:
+* real WBC QPs: converged fraction and iterations, cold and warm (previous tick), for
+  the while-loop solver and the fixed-iteration mode, objective vs Clarabel;
+* solves/s versus batch size for jaxloco (cold, warm, warm in fixed-iteration mode) and
+  qpax 0.1.4 (batched JAX interior point);
+* single-solve latency (batch 1, median and p99), cold and warm, through ``qp.solve``
+  (Python checks + jit dispatch) and as a pre-compiled executable (dispatch excluded);
 * serial CPU references: OSQP (setup+solve, and solve-only after an update with warm
-  start) and Clarabel, when importable;
-* accuracy: objective relative to Clarabel (float64) and the fraction solved.
+  start) and Clarabel, when importable.
 
 Usage::
 
@@ -72,6 +75,9 @@ def main(argv=None) -> int:
     ap.add_argument("--max-batch", type=int, default=None)
     ap.add_argument("--tol", type=float, default=1e-4)
     ap.add_argument("--max-iter", type=int, default=300)
+    ap.add_argument("--fixed-iters", type=int, default=30, help="fixed-iteration mode steps")
+    ap.add_argument("--real", type=int, default=None, help="number of real Atlas WBC QPs")
+    ap.add_argument("--no-real", action="store_true", help="random WBC-like QPs only")
     ap.add_argument("--pin", action="store_true", help="pin the process to one CPU core")
     args = ap.parse_args(argv)
 
@@ -86,20 +92,36 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
 
     from jaxloco import qp
-    from jaxloco._qp_problems import perturb, wbc_problem
+    from jaxloco._qp_problems import QPData, atlas_wbc_problems, perturb, wbc_problem
 
     dt = jnp.float64 if args.dtype == "float64" else jnp.float32
     gpu = backend != "cpu"
     if args.max_batch is None:
-        args.max_batch = (16384 if args.quick else 65536) if gpu else (256 if args.quick else 1024)
-    sweep = [1, 16, 256, 1024, 4096, 16384, 65536] if gpu else [1, 4, 16, 64, 256, 1024]
+        args.max_batch = (65536 if args.quick else 262144) if gpu else (256 if args.quick else 1024)
+    sweep = [1, 1024, 16384, 65536, 262144] if gpu else [1, 4, 16, 64, 256, 1024]
     batches = [b for b in sweep if b <= args.max_batch]
     if args.quick:
-        batches = [b for b in batches if b in (1, 16, 256, 4096, 16384)]
-    n_prob = 64
+        batches = [b for b in batches if b in (1, 16, 256, 16384, 65536)]
+
+    # ---- problems: real Atlas WBC QPs (now, next tick) and random WBC-like ones
+    t = time.perf_counter()
+    n_real = 0 if args.no_real else (args.real or (1024 if gpu else 64))
+    real, real_error = None, None
+    if n_real:
+        try:
+            now, nxt_r = atlas_wbc_problems(n_real, seed=0)
+            split = lambda d: [QPData(*[a[i] for a in d]) for i in range(n_real)]
+            real = (split(now), split(nxt_r))
+        except Exception as e:  # the controller is developed in parallel: keep the bench
+            real_error = f"{type(e).__name__}: {e}"
+            print(f"real WBC QPs unavailable ({real_error}); random ones only", flush=True)
+    real_build_s = time.perf_counter() - t
     rng = np.random.default_rng(0)
-    base = [wbc_problem(rng, n_eq_extra=6) for _ in range(n_prob)]
-    nxt = [perturb(rng, d, 1e-3) for d in base]
+    synth0 = [wbc_problem(rng, n_eq_extra=6) for _ in range(64)]
+    synth1 = [perturb(rng, d, 1e-3) for d in synth0]
+    # The batch sweep runs on the real QPs when they were built.
+    base, nxt = real if real is not None else (synth0, synth1)
+    n_prob = len(base)
     n, me, mi = base[0].q.size, base[0].A.shape[0], base[0].G.shape[0]
 
     def stack(probs, B):
@@ -110,15 +132,21 @@ def main(argv=None) -> int:
 
     opts = dict(tol=args.tol, max_iter=args.max_iter, polish=False)
     solve = functools.partial(qp.solve, **opts)
+    fixed_opts = dict(
+        tol=args.tol, max_iter=args.fixed_iters, fixed_iterations=True, polish=False,
+        max_rho_updates=0,
+    )  # fmt: skip
+    solve_fixed = functools.partial(qp.solve, **fixed_opts)
     solve_polish = functools.partial(qp.solve, tol=args.tol, max_iter=args.max_iter, polish=True)
 
     # qpax: bounds become inequality rows (it has no bound handling).
     try:
         import qpax
 
+        fl, fu = np.isfinite(base[0].lb), np.isfinite(base[0].ub)
+
         def qpax_one(P, q, A, b, G, h, lb, ub):
             eye = jnp.eye(n, dtype=P.dtype)
-            fl, fu = np.isfinite(base[0].lb), np.isfinite(base[0].ub)
             Gq = jnp.concatenate([G, -eye[fl], eye[fu]])
             hq = jnp.concatenate([h, -lb[fl], ub[fu]])
             x, s, z, y, conv, it = qpax.solve_qp(
@@ -132,7 +160,7 @@ def main(argv=None) -> int:
         qpax_batched, qpax_version = None, None
 
     # ---- reference objectives (Clarabel, float64 on the host)
-    ref_obj, clarabel_t = None, None
+    clarabel_solve, clarabel_t = None, None
     try:
         import clarabel
         import scipy.sparse as sp
@@ -142,7 +170,7 @@ def main(argv=None) -> int:
             Gm = np.vstack([d.G, -np.eye(n)[fl], np.eye(n)[fu]])
             hm = np.concatenate([d.h, -d.lb[fl], d.ub[fu]])
             Am = sp.csc_matrix(np.vstack([d.A, Gm]))
-            cones = [clarabel.ZeroConeT(me), clarabel.NonnegativeConeT(Gm.shape[0])]
+            cones = [clarabel.ZeroConeT(d.A.shape[0]), clarabel.NonnegativeConeT(Gm.shape[0])]
             st = clarabel.DefaultSettings()
             st.verbose = False
             s = clarabel.DefaultSolver(
@@ -150,12 +178,13 @@ def main(argv=None) -> int:
             )
             return s.solve()
 
+        n_ref = min(n_prob, 64)
         t = time.perf_counter()
-        ref = [clarabel_solve(d) for d in nxt]
-        clarabel_t = (time.perf_counter() - t) / len(nxt)
+        ref = [clarabel_solve(d) for d in nxt[:n_ref]]
+        clarabel_t = (time.perf_counter() - t) / n_ref
         ref_obj = np.array([r.obj_val for r in ref])
     except ImportError:
-        pass
+        ref_obj = None
 
     osqp_res = None
     try:
@@ -173,28 +202,33 @@ def main(argv=None) -> int:
             )  # fmt: skip
             return m, lo, hi
 
+        pairs = list(zip(base, nxt, strict=True))[:64]
         t = time.perf_counter()
-        ok = 0
-        for d in nxt:
+        ok, its = 0, []
+        for _, d in pairs:
             m, _, _ = osqp_setup(d)
             r = m.solve()
             ok += r.info.status_val == 1
-        t_cold = (time.perf_counter() - t) / len(nxt)
-        # warm: set up on the previous tick, update q and the bounds, solve warm-started
-        ts = []
-        for d0, d1 in zip(base, nxt, strict=True):
+            its.append(r.info.iter)
+        t_cold = (time.perf_counter() - t) / len(pairs)
+        # warm: the next tick set up (P and A change: untimed), warm-started from the
+        # previous tick's primal and dual solution, solve timed
+        ts, its_w = [], []
+        for d0, d1 in pairs:
             m, _, _ = osqp_setup(d0)
-            m.solve()
-            lo = np.concatenate([d1.b, np.full(mi, -np.inf), d1.lb])
-            hi = np.concatenate([d1.b, d1.h, d1.ub])
-            m.update(q=d1.q, l=lo, u=hi)
+            r0 = m.solve()
+            m, _, _ = osqp_setup(d1)
+            m.warm_start(x=r0.x, y=r0.y)
             t = time.perf_counter()
-            m.solve()
+            r = m.solve()
             ts.append(time.perf_counter() - t)
+            its_w.append(r.info.iter)
         osqp_res = {
             "setup_solve_s": t_cold,
             "warm_solve_s": float(np.median(ts)),
-            "solved_fraction": ok / len(nxt),
+            "solved_fraction": ok / len(pairs),
+            "iterations_median_cold": float(np.median(its)),
+            "iterations_median_warm": float(np.median(its_w)),
             "version": getattr(osqp, "__version__", None),
         }
     except ImportError:
@@ -207,6 +241,39 @@ def main(argv=None) -> int:
         r = ref_obj[: len(o)]
         return float(np.median(np.abs(o - r) / (1 + np.abs(r))))
 
+    def summary(s, obj_err=True):
+        st = np.asarray(s.status)
+        it = np.asarray(s.iterations)
+        return {
+            "solved_fraction": float(np.mean(st == qp.SOLVED)),
+            "iterations_median": float(np.median(it)),
+            "iterations_p90": float(np.percentile(it, 90)),
+            "iterations_max": int(np.max(it)),
+            "objective_rel_err_median": rel_err(s.objective) if obj_err else None,
+        }
+
+    # ---- real WBC QPs: convergence (the issue's gap 1), one batch of all of them
+    real_wbc = None
+    if real is not None:
+        d0, d1 = stack(real[0], n_real), stack(real[1], n_real)
+        kw1 = dict(opts, check_every=1)  # exact iteration counts
+        prev = qp.solve(*d0, **kw1)
+        real_wbc = {
+            "n_problems": n_real,
+            "build_s": real_build_s,
+            "tol": args.tol,
+            "cold": summary(qp.solve(*d1, **kw1)),
+            "warm": summary(qp.solve(*d1, init=prev, **kw1)),
+            "cold_polish_defaults": summary(qp.solve(*d1, tol=args.tol, max_iter=args.max_iter)),
+        }
+        # fixed-iteration mode (one compilation each): warm as in the sweep, cold with
+        # twice the steps and one ρ update
+        k = args.fixed_iters
+        real_wbc[f"fixed{k}_warm"] = summary(qp.solve(*d1, init=prev, **fixed_opts))
+        fk = dict(fixed_opts, max_iter=2 * k, max_rho_updates=1)
+        real_wbc[f"fixed{2 * k}_cold"] = summary(qp.solve(*d1, **fk))
+        print("real WBC QPs:", json.dumps(real_wbc), flush=True)
+
     rows = []
     for B in batches:
         d0, d1 = stack(base, B), stack(nxt, B)
@@ -215,22 +282,15 @@ def main(argv=None) -> int:
         prev = solve(*d0)
         jax.block_until_ready(prev)
         cold = solve(*d1)
-        jax.block_until_ready(cold)
         warm = solve(*d1, init=prev)
-        jax.block_until_ready(warm)
+        fixed = solve_fixed(*d1, init=prev)
+        jax.block_until_ready((cold, warm, fixed))
         row["compile_s"] = time.perf_counter() - t0
         tc, _ = _timeit(lambda d1=d1: solve(*d1).x)
         tw, _ = _timeit(lambda d1=d1, prev=prev: solve(*d1, init=prev).x)
-        for name, t, s in (("cold", tc, cold), ("warm", tw, warm)):
-            st = np.asarray(s.status)
-            row[name] = {
-                "time_s": t,
-                "solves_per_s": B / t,
-                "solved_fraction": float(np.mean(st == qp.SOLVED)),
-                "iterations_median": float(np.median(np.asarray(s.iterations))),
-                "iterations_max": int(np.max(np.asarray(s.iterations))),
-                "objective_rel_err_median": rel_err(s.objective),
-            }
+        tf, _ = _timeit(lambda d1=d1, prev=prev: solve_fixed(*d1, init=prev).x)
+        for name, t, s in (("cold", tc, cold), ("warm", tw, warm), ("fixed_warm", tf, fixed)):
+            row[name] = {"time_s": t, "solves_per_s": B / t, **summary(s)}
         if qpax_batched is not None:
             out = qpax_batched(*d1)
             jax.block_until_ready(out)
@@ -250,8 +310,8 @@ def main(argv=None) -> int:
         rows.append(row)
         q_sps = row.get("qpax", {}).get("solves_per_s", float("nan"))
         print(
-            f"batch {B:6d}: cold {B / tc:10.0f}/s warm {B / tw:10.0f}/s qpax {q_sps:10.0f}/s "
-            f"(it cold {row['cold']['iterations_median']:.0f} warm "
+            f"batch {B:6d}: cold {B / tc:10.0f}/s warm {B / tw:10.0f}/s fixed {B / tf:10.0f}/s "
+            f"qpax {q_sps:10.0f}/s (it cold {row['cold']['iterations_median']:.0f} warm "
             f"{row['warm']['iterations_median']:.0f})",
             flush=True,
         )
@@ -259,14 +319,27 @@ def main(argv=None) -> int:
     # ---- single-solve latency (batch 1), cold and warm, distinct problems each call
     n_lat = 100 if args.quick else 400
     lat = {}
-    one0 = [[jnp.asarray(a, dt) for a in d] for d in base]
-    one1 = [[jnp.asarray(a, dt) for a in d] for d in nxt]
+    n1 = min(n_prob, 64)
+    one0 = [[jnp.asarray(a, dt) for a in d] for d in base[:n1]]
+    one1 = [[jnp.asarray(a, dt) for a in d] for d in nxt[:n1]]
     prev1 = [solve(*d) for d in one0]
-    for name, fn in (
-        ("cold", lambda k: solve(*one1[k % n_prob]).x),
-        ("warm", lambda k: solve(*one1[k % n_prob], init=prev1[k % n_prob]).x),
-        ("cold_polish", lambda k: solve_polish(*one1[k % n_prob]).x),
-    ):
+
+    def exe(fn, with_init):
+        """Pre-compiled executable of fn (jit dispatch and Python checks excluded)."""
+        if with_init:
+            f = jax.jit(lambda P, q, A, b, G, h, lb, ub, w: fn(P, q, A, b, G, h, lb, ub, init=w))
+            return f.lower(*one1[0], prev1[0]).compile()
+        return jax.jit(fn).lower(*one1[0]).compile()
+
+    cases = {
+        "cold": (lambda k: solve(*one1[k % n1]).x),
+        "warm": (lambda k: solve(*one1[k % n1], init=prev1[k % n1]).x),
+        "cold_polish": (lambda k: solve_polish(*one1[k % n1]).x),
+    }
+    c_cold, c_warm = exe(solve, False), exe(solve, True)
+    cases["cold_compiled"] = lambda k: c_cold(*one1[k % n1]).x
+    cases["warm_compiled"] = lambda k: c_warm(*one1[k % n1], prev1[k % n1]).x
+    for name, fn in cases.items():
         jax.block_until_ready(fn(0))
         ts = []
         for k in range(n_lat):
@@ -279,6 +352,7 @@ def main(argv=None) -> int:
         print(f"latency {name}: median {med:.0f} us, p99 {p99:.0f} us")
 
     dev = jax.devices()[0]
+    best = max(max(r["warm"]["solves_per_s"], r["fixed_warm"]["solves_per_s"]) for r in rows)
     result = {
         "benchmark": "bench_qp",
         "backend": backend,
@@ -286,11 +360,13 @@ def main(argv=None) -> int:
         "n_devices": jax.device_count(),
         "platform": platform.platform(),
         "cpu_count": os.cpu_count(),
+        "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
         "pinned_cpu": pinned,
         "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
         "jax_version": jax.__version__,
         "dtype": args.dtype,
         "quick": args.quick,
+        "problem_set": "atlas_wbc_problems" if real is not None else "wbc_problem",
         "problem": {
             "n": n,
             "m_eq": me,
@@ -298,11 +374,22 @@ def main(argv=None) -> int:
             "n_bounded": int(np.isfinite(base[0].ub).sum()),
         },
         "settings": opts,
+        "fixed_settings": fixed_opts,
+        "real_wbc": real_wbc,
+        "real_wbc_error": real_error,
         "batches": rows,
+        "best_warm_solves_per_s": best,
         "latency_batch1": lat,
         "osqp_serial_cpu": osqp_res,
         "clarabel_serial_cpu_s": clarabel_t,
         "qpax_version": qpax_version,
+        "targets": {
+            "latency_median_le_200us": lat["warm_compiled"]["median_us"] <= 200.0,
+            "solves_per_s_ge_1e6": best >= 1e6,
+            "real_wbc_converged_ge_99pct": None
+            if real_wbc is None
+            else real_wbc["cold"]["solved_fraction"] >= 0.99,
+        },
     }
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -322,6 +409,13 @@ def _plot(res, path):
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     ax.loglog(B, [r["cold"]["solves_per_s"] for r in res["batches"]], "o-", label="jaxloco.qp cold")
     ax.loglog(B, [r["warm"]["solves_per_s"] for r in res["batches"]], "s-", label="jaxloco.qp warm")
+    fx = res["fixed_settings"]["max_iter"]
+    ax.loglog(
+        B,
+        [r["fixed_warm"]["solves_per_s"] for r in res["batches"]],
+        "d-",
+        label=f"jaxloco.qp warm, fixed {fx} it",
+    )
     if all("qpax" in r for r in res["batches"]):
         ax.loglog(B, [r["qpax"]["solves_per_s"] for r in res["batches"]], "^-", label="qpax (PDIP)")
     if res["osqp_serial_cpu"]:

@@ -1,11 +1,20 @@
-"""Random QPs shaped like the momentum-based whole-body controller's (thesis 3.3.3).
+"""QPs of the momentum-based whole-body controller (thesis 3.3.3) for tests and benchmarks.
 
-Host-side NumPy generators shared by ``tests/test_qp.py`` and
-``experiments/bench_qp.py``; nothing here runs under ``jit``.
+* :func:`wbc_problem`: random QPs with the controller's structure (host-side NumPy);
+* :func:`atlas_wbc_problems`: the real controller's QPs for Atlas at perturbed standing
+  states and one control tick later (built with :class:`jaxloco.control.balance.
+  StandingController` through the public control API; one compilation per process);
+* :func:`random_qp`, :func:`perturb`: generic random QPs and the "next tick".
+
+Shared by ``tests/test_qp*.py`` and ``experiments/bench_qp.py``; the returned data are
+NumPy arrays (nothing here is meant to run under ``jit``).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import inspect
 from typing import NamedTuple
 
 import numpy as np
@@ -138,3 +147,68 @@ def random_qp(
     else:
         lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
     return QPData(P, q, A, b, G, h, lb, ub)
+
+
+@functools.cache
+def _atlas_builder():
+    import jax
+
+    from jaxloco import robot as rb
+    from jaxloco.control.balance import StandingController
+
+    robot = rb.load("atlas")
+    fields = {f.name for f in dataclasses.fields(StandingController)}
+    # Rigid-body terms recomputed from (qpos, qvel): no MJX forward pass needed here.
+    ctl = StandingController(robot, **({"reuse_data": False} if "reuse_data" in fields else {}))
+    params = ctl.default_params()
+    if len(inspect.signature(ctl.build_qp).parameters) == 3:  # build_qp(params, q, v)
+        one = lambda q, v: ctl.build_qp(params, q, v)[0]
+    else:  # build_qp(params, data)
+        from mujoco import mjx
+
+        d0 = mjx.make_data(robot.model)
+        one = lambda q, v: ctl.build_qp(params, d0.replace(qpos=q, qvel=v))[0]
+    return robot, jax.jit(jax.vmap(one))
+
+
+def atlas_wbc_problems(
+    batch: int, seed: int = 0, dt: float = 0.002, accel: float = 2.0
+) -> tuple[QPData, QPData]:
+    """Real Atlas momentum-controller QPs (thesis 3.3.3), stacked over ``batch``.
+
+    States: the ``stand`` keyframe with the base moved by N(0, 1 cm) horizontally, joint
+    angles perturbed by U(±0.05) rad and velocities N(0, 0.2) (as ``experiments/
+    bench_wbc.py``). The second problem of each pair is the next control tick: the state
+    integrated over ``dt`` with a random acceleration N(0, ``accel``).
+
+    Returns:
+        ``(now, next)``: two :class:`QPData` with leading axis ``batch``; ``n = 68``
+        (36 accelerations + 32 contact weights), 6 equalities (centroidal dynamics),
+        no inequality rows, bounds ``0 ≤ ρ ≤ ρ_max`` (float64 copies of the float32 data).
+    """
+    import jax.numpy as jnp
+    import mujoco
+
+    robot, build = _atlas_builder()
+    rng = np.random.default_rng(seed)
+    q0 = np.asarray(robot.keyframes["stand"], np.float64)
+    q = np.repeat(q0[None], batch, 0)
+    q[:, :2] += rng.normal(size=(batch, 2)) * 0.01
+    q[:, 7:] += rng.uniform(-0.05, 0.05, size=(batch, robot.nq - 7))
+    v = rng.normal(size=(batch, robot.nv)) * 0.2
+    v1 = v + dt * accel * rng.normal(size=v.shape)
+    q1 = q.copy()
+    for i in range(batch):
+        mujoco.mj_integratePos(robot.mj_model, q1[i], v1[i], dt)
+    ft = robot.model.body_mass.dtype
+
+    def qpdata(q, v):
+        m = build(jnp.asarray(q, ft), jnp.asarray(v, ft))
+        n = m.q.shape[-1]
+        f64 = lambda a: np.asarray(a, np.float64)
+        return QPData(
+            f64(m.P), f64(m.q), f64(m.E), f64(m.f),
+            np.zeros((batch, 0, n)), np.zeros((batch, 0)), f64(m.lb), f64(m.ub),
+        )  # fmt: skip
+
+    return qpdata(q, v), qpdata(q1, v1)

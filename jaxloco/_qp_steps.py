@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 
 _MIN_SCALING, _MAX_SCALING = 1e-4, 1e4
+_Q_WEIGHT = 1e-3  # weight of ‖q‖∞ against P's mean column norm in the cost scaling
 
 
 # ----------------------------------------------------------------------------- scaling
@@ -21,25 +22,36 @@ def ruiz(P, C, q, iters):
     P̄ = c D P D, q̄ = c D q, C̄ = E C D are balanced."""
     n, mc = q.shape[0], C.shape[0]
     dt = q.dtype
-    eye = jnp.eye(n, dtype=dt)
-    Cb = jnp.concatenate([jnp.abs(C), eye], 0)
-    K = jnp.block([[jnp.abs(P), Cb.T], [Cb, jnp.zeros((mc + n, mc + n), dt)]])
+    aP, aC = jnp.abs(P), jnp.abs(C)
 
     def body(_, s):
-        # One fused pass: infinity norms of the scaled columns, then s /= sqrt(norm).
-        return s / jnp.sqrt(_limit(s * jnp.max(K * s[None, :], 1)))
+        # One pass over the blocks of K = [[|P|, |C|ᵀ, I], [|C|, 0, 0], [I, 0, 0]] (the
+        # 0/I blocks never formed): infinity norms of the scaled columns, s /= sqrt(norm).
+        D, Ec, Eb = s[:n], s[n : n + mc], s[n + mc :]
+        colP = jnp.max(aP * D[None, :], 1)
+        colC = jnp.max(aC * Ec[:, None], 0, initial=0.0)
+        nD = D * jnp.maximum(jnp.maximum(colP, colC), Eb)
+        nE = Ec * jnp.max(aC * D[None, :], 1, initial=0.0)
+        return s / jnp.sqrt(_limit(jnp.concatenate([nD, nE, Eb * D])))
 
     s = jax.lax.fori_loop(0, iters, body, jnp.ones(2 * n + mc, dt))
     D, E = s[:n], s[n:]
     col = jnp.max(jnp.abs(P) * D[:, None], 0) * D
-    c = 1.0 / _limit(jnp.maximum(jnp.mean(col), jnp.max(D * jnp.abs(q))))
+    # Cost scaling on the curvature of P first (OSQP uses max(mean col, ‖q‖∞)): on WBC QPs
+    # ‖q‖ is 10³–10⁴ × P's scale, and normalising by it left P̄ ~ 10⁻² so that the default
+    # ρ = 0.1 was 100× too large (Atlas QPs: 100 → 30 iterations, objective 3e-3 → 1e-5).
+    # ‖q‖ still decides when P is (nearly) zero, as for an LP.
+    c = 1.0 / _limit(jnp.maximum(jnp.mean(col), _Q_WEIGHT * jnp.max(D * jnp.abs(q))))
     return D, E, c
 
 
-def polish(s, x, z, y, ls, us, is_eq, Ps, qs, Cf, CT, factor, lsolve, residuals, E, c, dt):
+def polish(s, x, z, y, ls, us, is_eq, me, qs, Cf, Cbf, CbT, kkt, residuals, E, c, dt):
     """Solve the equality-constrained QP on the active set guessed from (z, y) by proximal
-    method-of-multipliers steps (one Cholesky factor); returns the candidate and its KKT
-    error normalised by the tolerances (< 1 means converged)."""
+    method-of-multipliers steps (one factorisation, the equality rows through their Schur
+    complement as in the ADMM); returns the candidate and its KKT error normalised by the
+    tolerances (< 1 means converged)."""
+    from jaxloco.qp import _kkt_solve
+
     lower = jnp.isfinite(ls) & ((z - ls) < -y)
     upper = jnp.isfinite(us) & ((us - z) < y)
     act = is_eq | lower | upper
@@ -49,14 +61,16 @@ def polish(s, x, z, y, ls, us, is_eq, Ps, qs, Cf, CT, factor, lsolve, residuals,
     rp = 1e3  # larger penalties make K ill-conditioned: the polish then stalls at ~1e-9
     delta = 1e-7 if f64 else 1e-4
     mask = act.astype(dt)
-    F = factor(jnp.full(mask.shape, rp, dt), delta, mask)
+    fac = kkt(jnp.full(mask.shape, rp, dt), delta, mask.at[:me].set(1.0))
     yp = jnp.where(act, y, 0.0)
+    db, mb = d[me:], mask[me:]
 
     def it(_, st):
         xp, yp = st
-        xp = lsolve(F, delta * xp - qs + CT(mask * (rp * d - yp)))
-        yp = yp + rp * mask * (Cf(xp) - d)
-        return xp, yp
+        r = delta * xp - qs + CbT(mb * (rp * db - yp[me:]))
+        xp, mu = _kkt_solve(fac, r, d[:me] - yp[:me] / rp)
+        yb = yp[me:] + rp * mb * (Cbf(xp) - db)
+        return xp, jnp.concatenate([mu, yb])
 
     xp, yp = jax.lax.fori_loop(0, s.polish_iters, it, (x, yp))
     zp = jnp.clip(Cf(xp), ls, us)

@@ -13,47 +13,44 @@ written for ``jit``/``vmap``:
 
 * constraints are stacked as ``l ≤ C x ≤ u`` with ``C = [A; G; I]`` (the bound rows
   are kept as a diagonal, never materialised), Ruiz equilibration of the KKT matrix
-  plus cost scaling (badly scaled task weights 1 / 10 / 0.001 converge);
-* the reduced KKT matrix ``P + σI + Cᵀ diag(ρ) C`` is factorised (dense Cholesky)
-  and inverted once per ρ, so each iteration is a product with that inverse and two
-  with ``C`` (float32 adds one step of iterative refinement); ρ is re-estimated by the
-  OSQP residual-balancing rule every ``check_every`` steps and the matrix refactorised
-  when it moves 5×, at most ``max_rho_updates`` times;
+  plus a cost scaling on the curvature of P (badly scaled task weights 1 / 10 / 0.001
+  converge);
+* the equality rows are eliminated exactly inside each ADMM step through the Schur
+  complement of ``[[P + σI + ρ Gᵀ G + ρ B², Aᵀ], [A, -1/ρ_eq]]`` (mathematically
+  OSQP's reduced matrix ``P + σI + Cᵀ diag(ρ) C``, but its conditioning stays that of
+  P: formed directly, the 10³ρ equality penalty gave cond 10⁶–10⁸ on the real Atlas
+  QPs, and float32 ADMM converged on 5.6 % of them); the system is factorised (dense
+  Cholesky) and inverted once per ρ, so each iteration is one ``(n + m_eq)²`` product
+  (float32 adds one step of iterative refinement); ρ is re-estimated by the OSQP
+  residual-balancing rule (not before 20 steps at one ρ) and the matrix refactorised when
+  it moves 5×, at most ``max_rho_updates`` times;
 * infeasibility is reported only from Banjac et al. (2019) certificates, computed on
   the successive differences δy (primal) and δx (dual) of the iterates;
-* the ADMM estimate is *polished*: the active set read from (z, y) defines an
-  equality-constrained QP solved by a few proximal method-of-multipliers steps on one
-  more Cholesky factor, accepted only if it lowers the KKT error;
-* a fixed iteration cap (``lax.while_loop`` of fixed-length ``fori_loop`` blocks),
-  static shapes, and a status code instead of exceptions inside ``jit``;
+* a solve that runs out of iterations is *polished*: the active set read from (z, y)
+  defines an equality-constrained QP solved by a few proximal method-of-multipliers
+  steps on one more factorisation, accepted only if it lowers the KKT error;
+* a fixed iteration cap (``lax.while_loop`` of unrolled blocks of ``check_every``
+  steps) or, with ``fixed_iterations=True``, exactly ``max_iter`` steps and no
+  convergence test inside the loop (batched GPU use); static shapes, and a status code
+  instead of exceptions inside ``jit``;
 * ``jax.grad`` through ``solve`` w.r.t. ``P, q, A, b, G, h, lb, ub`` by implicit
   differentiation of the KKT conditions at the returned active set (``custom_vjp``).
 
-Why ADMM and not an interior point — measured with ``experiments/bench_qp.py`` on
-WBC-sized problems (n = 68, 12 equalities, 4 inequalities, 32 bounded weights),
-float32, tol 1e-4, on this project's CPU (2 cores shared by ~7 jobs, load 12–16, so
-absolute times are inflated several-fold; ratios are from the same run):
-
-* batch 1: jaxloco cold 1101 solves/s (80 iterations), warm start 2118 solves/s
-  (10 iterations); qpax 0.1.4 (Mehrotra PDIP, same dense Cholesky, 50-iteration cap)
-  139 solves/s — 8–15× slower, and in float32 it never met its 1e-4 KKT tolerance;
-* batch 16: jaxloco warm 1335/s vs qpax 162/s; batch 64: 382/s vs 162/s (CPU
-  batching is not the target: vmap runs the slowest problem's iterations);
-* each interior-point iteration factorises an n×n and an m×m matrix (10–50 of them
-  per solve), the ADMM factorises once per ρ (≤ 1 + ``max_rho_updates``) and iterates
-  with matrix-vector products (~1 µs each at n = 68 on CPU) — what a GPU batches well —
-  and it is the method that gains from warm starting (10 iterations at the next tick).
-
-GPU: an earlier revision on an H200 was faster than qpax at every batch (65536:
-57k vs 43k solves/s) but ran all 500 iterations because float32 solves failed
-(probable causes, both changed since: TF32 matmuls and σ = 1e-6), i.e. ≈ 38 ns per
-problem-iteration. Expected after the fix (to be re-measured with the same script): per
-problem and iteration 2–3 batched 68×68 GEMVs (memory bound, ~18 KB each in float32)
-plus a static number of batched Cholesky factorisations; with warm starts that should give ≥ 1e6
-solves/s at batch ≥ 16384 on one H100 if the factorisations are not the bottleneck.
+Measured with ``experiments/bench_qp.py`` (float32, tol 1e-4 relative; docs/qp.md has
+the tables): on 64 real Atlas WBC QPs (``_qp_problems.atlas_wbc_problems``: n = 68, 6
+equalities, 32 bounded contact weights) every cold solve converged, in 22 iterations
+median (max 41), and every warm start from the previous tick in 12 (max 16), objectives
+within 7e-6 of Clarabel (the previous revision: 5.6 % converged in 100 iterations on an
+H100). Why ADMM and not an interior point: each interior-point iteration factorises an
+n×n and an m×m matrix (qpax 0.1.4, the batched JAX PDIP, took 50 of them and was 8×
+slower at batch 1 and 14× at batch 16 on the CPU in the same run), the ADMM factorises
+once per ρ and iterates with matrix-vector products (~0.3 µs each at n = 68 on CPU),
+which is what a GPU batches well, and it is the method that gains from warm starting.
 Under ``vmap`` the ``while_loop`` runs until the slowest problem of the batch stops
-(finished problems are frozen by the batching rule) and each ρ stage refactorises the
-whole batch, so a small ``max_iter`` and ``max_rho_updates`` bound the tick time.
+(finished problems are frozen) and each ρ stage refactorises the whole batch;
+``fixed_iterations=True`` with ``max_rho_updates=0`` and ``polish=False`` makes a
+batched warm-started solve one factorisation plus ``max_iter`` batched GEMVs (30 warm
+steps solved all 64 real QPs).
 
 Warm start: pass the previous tick's solution, ``solve(..., init=previous)``; its
 ``x``, the duals ``y, z, w`` and the penalty ``rho`` are reused (a non-finite ``init``
@@ -102,6 +99,7 @@ STATUS_NAMES = {
 
 _INF = 1e20  # |bound| above this is treated as infinite
 _RHO_MIN, _RHO_MAX, _RHO_EQ_SCALE = 1e-6, 1e6, 1e3
+_RHO_INTERVAL = 20  # ADMM steps at one ρ before it may be re-estimated
 
 _TRACE_COUNT = [0]  # incremented each time the solver is traced (no-recompile test)
 
@@ -146,6 +144,61 @@ class _Settings(NamedTuple):
     max_rho_updates: int
     polish: bool
     polish_iters: int
+    refine: int  # iterative-refinement steps per ADMM step
+    fixed_iters: int  # 0: iterate to convergence (while loop); > 0: exactly this many
+
+
+# ----------------------------------------------------------------------------- KKT
+
+
+def _kkt_factor(Ps, As, Gs, Bs, rv, reg, mask=None):
+    """Factor the ADMM linear system with the equality rows kept apart:
+
+        [[K0, Aᵀ], [A, -R⁻¹]],   K0 = P + reg·I + Gᵀ diag(ρ_G) G + diag(ρ_B B²),
+
+    (R = ρ_eq) by Cholesky of K0 and of the Schur complement S = R⁻¹ + A K0⁻¹ Aᵀ. This
+    is the reduced matrix ``K0 + Aᵀ R A`` of OSQP solved by the Woodbury identity: K0
+    keeps the conditioning of P (the equality penalty 10³ρ no longer enters it; formed
+    directly, cond(K) reached 10⁶–10⁸ on Atlas WBC QPs and float32 ADMM diverged).
+    Returns ``(L0, W, Ls)`` with ``W = K0⁻¹ Aᵀ``."""
+    rv = rv if mask is None else rv * mask
+    me, mi = As.shape[0], Gs.shape[0]
+    n = Ps.shape[0]
+    rg, rb = rv[me : me + mi], rv[me + mi :]
+    K0 = Ps + reg * jnp.eye(n, dtype=Ps.dtype) + Gs.T @ (rg[:, None] * Gs) + jnp.diag(rb * Bs * Bs)
+    L0 = jnp.linalg.cholesky(K0)
+    W = jsl.cho_solve((L0, True), As.T)
+    S = jnp.diag(1.0 / rv[:me]) + As @ W
+    return L0, W, jnp.linalg.cholesky(S)
+
+
+def _kkt_solve(fac, r, t):
+    """Solve ``K0 x + Aᵀ μ = r, A x - R⁻¹ μ = t``: returns ``(x, μ)``."""
+    L0, W, Ls = fac
+    mu = jsl.cho_solve((Ls, True), W.T @ r - t)
+    return jsl.cho_solve((L0, True), r) - W @ mu, mu
+
+
+def _kkt_operator(Ps, As, Gs, Bs, rv, reg):
+    """The explicit inverse of the system of :func:`_kkt_factor`, ``(n + m_eq)²``: each
+    ADMM step is then one matrix-vector product (~0.3 µs at n = 68 on CPU instead of ~5 µs
+    for the triangular solves, and a plain batched GEMV on GPU). ``K0⁻¹ = L⁻ᵀ L⁻¹`` from
+    one triangular inversion (cheaper than two solves against the identity)."""
+    me, mi = As.shape[0], Gs.shape[0]
+    n = Ps.shape[0]
+    dt = Ps.dtype
+    rg, rb = rv[me : me + mi], rv[me + mi :]
+    K0 = Ps + reg * jnp.eye(n, dtype=dt) + Gs.T @ (rg[:, None] * Gs) + jnp.diag(rb * Bs * Bs)
+    Linv = jsl.solve_triangular(jnp.linalg.cholesky(K0), jnp.eye(n, dtype=dt), lower=True)
+    K0inv = Linv.T @ Linv
+    if me == 0:
+        return K0inv
+    W = K0inv @ As.T
+    S = jnp.diag(1.0 / rv[:me]) + As @ W
+    Sinv = jsl.cho_solve((jnp.linalg.cholesky(S), True), jnp.eye(me, dtype=dt))
+    N = W @ Sinv
+    M = K0inv - N @ W.T
+    return jnp.block([[M, N], [N.T, -Sinv]])
 
 
 # ----------------------------------------------------------------------------- core
@@ -184,9 +237,11 @@ def _solve_core(s: _Settings, P, q, A, b, G, h, lb, ub, x0, y0, rho0, prm):
     Ps = c * D[:, None] * P * D[None, :]
     qs = c * D * q
     Cs = E[:mc, None] * C * D[None, :]
+    As, Gs = Cs[:me], Cs[me:]
     Bs = E[mc:] * D
     ls, us = E * l, E * u
-    eye = jnp.eye(n, dtype=dt)
+    bs = ls[:me]
+    lb_s, ub_s = ls[me:], us[me:]  # the inequality and bound rows ("box" rows)
 
     def Cf(x):
         return jnp.concatenate([Cs @ x, Bs * x])
@@ -194,21 +249,17 @@ def _solve_core(s: _Settings, P, q, A, b, G, h, lb, ub, x0, y0, rho0, prm):
     def CT(v):
         return Cs.T @ v[:mc] + Bs * v[mc:]
 
+    def Cbf(x):  # box rows only
+        return jnp.concatenate([Gs @ x, Bs * x])
+
+    def CbT(v):
+        return Gs.T @ v[:mi] + Bs * v[mi:]
+
     def rho_vec(rho):
         return jnp.where(is_eq, _RHO_EQ_SCALE * rho, jnp.where(is_free, _RHO_MIN, rho))
 
-    def factor(rv, reg, mask=None):
-        rv = rv if mask is None else rv * mask
-        K = Ps + reg * eye + Cs.T @ (rv[:mc, None] * Cs) + jnp.diag(rv[mc:] * Bs * Bs)
-        return jnp.linalg.cholesky(K)
-
-    def invert(F):
-        # An explicit inverse turns each ADMM step into one matvec: ~1 µs instead of ~5 µs
-        # for two triangular solves at n = 68 on CPU, and a plain batched GEMV on GPU.
-        return jsl.cho_solve((F, True), eye)
-
-    def lsolve(F, r):
-        return jsl.cho_solve((F, True), r)
+    kkt = functools.partial(_kkt_factor, Ps, As, Gs, Bs)
+    kop = functools.partial(_kkt_operator, Ps, As, Gs, Bs)
 
     # ---- warm start (unscaled -> scaled); ignored when not finite
     max_iter, tol, eps_inf, rho_default, sigma, alpha = (prm[i] for i in range(6))
@@ -219,22 +270,29 @@ def _solve_core(s: _Settings, P, q, A, b, G, h, lb, ub, x0, y0, rho0, prm):
     y = jnp.where(warm_ok, y0, 0.0) * c / E
     z = jnp.clip(Cf(x), ls, us)
 
-    # The explicit inverse is accurate to ~cond(K)·eps; in float32 one step of iterative
-    # refinement keeps the ADMM fixed point exact (without it, tol = 1e-4 stalls on WBC QPs).
-    n_refine = 0 if dt == jnp.float64 else 1
-
-    def step(Kinv, rv, state):
+    def step(Kop, rv, state):
+        """One OSQP step. The equality rows are eliminated exactly through the Schur
+        complement (see :func:`_kkt_factor`), so their large penalty never multiplies
+        data: ``A x̃ - b = (μ - y_eq) / ρ_eq`` gives the equality dual update."""
         x, z, y = state
-        r = sigma * x - qs + CT(rv * z - y)
-        xt = Kinv @ r
-        for _ in range(n_refine):
-            xt = xt + Kinv @ (r - (Ps @ xt + sigma * xt + CT(rv * Cf(xt))))
-        zt = Cf(xt)
+        rb = rv[me:]
+        r0 = sigma * x - qs + CbT(rb * z[me:] - y[me:])
+        t = bs - y[:me] / rv[:me]
+        rhs = jnp.concatenate([r0, t])
+        v = Kop @ rhs
+        for _ in range(s.refine):
+            # Iterative refinement on the un-inverted system: the explicit inverse is
+            # accurate to ~cond(K0)·eps only, which sets float32's attainable tolerance.
+            vx, vm = v[:n], v[n:]
+            Kv0 = Ps @ vx + sigma * vx + CbT(rb * Cbf(vx)) + As.T @ vm
+            v = v + Kop @ (rhs - jnp.concatenate([Kv0, As @ vx - vm / rv[:me]]))
+        xt, mu = v[:n], v[n:]
         x_new = alpha * xt + (1.0 - alpha) * x
-        zr = alpha * zt + (1.0 - alpha) * z
-        z_new = jnp.clip(zr + y / rv, ls, us)
-        y_new = y + rv * (zr - z_new)
-        return x_new, z_new, y_new
+        y_eq = y[:me] + alpha * (mu - y[:me])
+        zr = alpha * Cbf(xt) + (1.0 - alpha) * z[me:]
+        zb = jnp.clip(zr + y[me:] / rb, lb_s, ub_s)
+        yb = y[me:] + rb * (zr - zb)
+        return x_new, jnp.concatenate([bs, zb]), jnp.concatenate([y_eq, yb])
 
     def residuals(x, z, y):
         Cx, Px, CTy = Cf(x), Ps @ x, CT(y)
@@ -276,14 +334,17 @@ def _solve_core(s: _Settings, P, q, A, b, G, h, lb, ub, x0, y0, rho0, prm):
         )
         return (nrm > 10 * finfo.tiny) & ok_p & ok_q & ok_c
 
-    n_blocks = jnp.maximum(jnp.ceil(max_iter / s.check_every), 1.0).astype(jnp.int32)
+    def run(Kop, rv, st, k):
+        # Unrolled by check_every: fused blocks instead of a loop of tiny ops, while the
+        # compiled graph (and compile time) stays bounded for long fixed-iteration runs.
+        if k <= 0:
+            return st
+        u = max(1, min(k, s.check_every))
+        return jax.lax.fori_loop(0, k, lambda _, st: step(Kop, rv, st), st, unroll=u)
 
-    def block(carry, Kinv, allow_update):
-        """check_every ADMM steps, then the convergence / certificate / ρ checks."""
-        x, z, y, rho, _, k, status, _ = carry
-        rv = rho_vec(rho)
-        st = jax.lax.fori_loop(0, s.check_every - 1, lambda _, st: step(Kinv, rv, st), (x, z, y))
-        x, z, y = step(Kinv, rv, st)
+    def classify(st, prev, rho):
+        """Status after a step from ``prev`` to ``st`` and the residual-balancing ρ."""
+        x, z, y = st
         r_p, r_d, e_p, e_d, n_p, n_d = residuals(x, z, y)
         finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y)) & jnp.all(jnp.isfinite(z))
         status = jnp.where(
@@ -293,9 +354,9 @@ def _solve_core(s: _Settings, P, q, A, b, G, h, lb, ub, x0, y0, rho0, prm):
                 (r_p <= e_p) & (r_d <= e_d),
                 SOLVED,
                 jnp.where(
-                    primal_infeasible(y - st[2]),
+                    primal_infeasible(y - prev[2]),
                     PRIMAL_INFEASIBLE,
-                    jnp.where(dual_infeasible(x - st[0]), DUAL_INFEASIBLE, UNSOLVED),
+                    jnp.where(dual_infeasible(x - prev[0]), DUAL_INFEASIBLE, UNSOLVED),
                 ),
             ),
         ).astype(jnp.int32)
@@ -303,43 +364,98 @@ def _solve_core(s: _Settings, P, q, A, b, G, h, lb, ub, x0, y0, rho0, prm):
         ratio = (r_p / jnp.maximum(n_p, 1e-30)) / jnp.maximum(r_d / jnp.maximum(n_d, 1e-30), 1e-30)
         rho_new = jnp.clip(rho * jnp.sqrt(ratio), _RHO_MIN, _RHO_MAX)
         want = ((rho_new > 5.0 * rho) | (rho_new < 0.2 * rho)) & (status == UNSOLVED)
-        return x, z, y, rho, rho_new, k + 1, status, want & allow_update
+        return status, rho_new, want
 
-    # ρ stages: a fixed number of factorisations (1 + max_rho_updates), each followed by
-    # ADMM blocks until convergence, the cap, or a request for a new ρ. Under vmap the
-    # refactorisation is then a static count, not one per check.
     n_stages = 1 + (s.max_rho_updates if s.adaptive_rho else 0)
-
-    def stage(i, outer):
-        carry, Kinv = outer
-        x, z, y, rho, rho_new, k, status, want = carry
-        rho = jnp.where(want, rho_new, rho)
-        Kinv = jax.lax.cond(want, lambda: invert(factor(rho_vec(rho), sigma)), lambda: Kinv)
-        carry = (x, z, y, rho, rho, k, status, jnp.zeros((), bool))
-        allow = i < n_stages - 1
-        carry = jax.lax.while_loop(
-            lambda c: (c[6] == UNSOLVED) & (c[5] < n_blocks) & ~c[7],
-            lambda c: block(c, Kinv, allow),
-            carry,
-        )
-        return carry, Kinv
-
-    Kinv0 = invert(factor(rho_vec(rho), sigma))
+    Kop = kop(rho_vec(rho), sigma)
     # Crossed bounds (l_i > u_i) are their own infeasibility certificate.
     crossed = jnp.any(l > u)
     init_status = jnp.where(valid, jnp.where(crossed, PRIMAL_INFEASIBLE, UNSOLVED), NAN_INPUT)
     init_status = init_status.astype(jnp.int32)
-    carry = (x, z, y, rho, rho, jnp.int32(0), init_status, jnp.zeros((), bool))
-    carry, _ = jax.lax.fori_loop(0, n_stages, stage, (carry, Kinv0))
-    x, z, y, rho, _, k, status, _ = carry
+
+    if s.fixed_iters:
+        # Fixed-iteration mode (batched GPU use): exactly fixed_iters steps, no
+        # data-dependent loop; the stages split them evenly, with a residual-balancing ρ
+        # update (refactorisation) between stages; the status is that of the last iterate.
+        st = (x, z, y)
+        n_st = max(1, min(n_stages, s.fixed_iters // _RHO_INTERVAL))
+        sizes = [s.fixed_iters // n_st + (i < s.fixed_iters % n_st) for i in range(n_st)]
+        for i, k in enumerate(sizes):
+            rv = rho_vec(rho)
+            if i < len(sizes) - 1:
+                st = run(Kop, rv, st, k)
+                _, rho_new, want = classify(st, st, rho)
+                rho = jnp.where(want, rho_new, rho)
+                Kop = jax.lax.cond(want, lambda r=rho: kop(rho_vec(r), sigma), lambda K=Kop: K)
+            else:
+                prev = run(Kop, rv, st, k - 1)
+                st = step(Kop, rv, prev)
+        x, z, y = st
+        status, _, _ = classify(st, prev, rho)
+        status = jnp.where(init_status == UNSOLVED, status, init_status)
+        iters = jnp.int32(s.fixed_iters)
+    else:
+        n_blocks = jnp.maximum(jnp.ceil(max_iter / s.check_every), 1.0).astype(jnp.int32)
+
+        def block(carry, Kop, allow_update):
+            """check_every ADMM steps, then the convergence / certificate / ρ checks."""
+            x, z, y, rho, _, k, status, _ = carry
+            rv = rho_vec(rho)
+            prev = run(Kop, rv, (x, z, y), s.check_every - 1)
+            st = step(Kop, rv, prev)
+            status, rho_new, want = classify(st, prev, rho)
+            return *st, rho, rho_new, k + 1, status, want & allow_update
+
+        # ρ stages: a fixed number of factorisations (1 + max_rho_updates), each followed by
+        # ADMM blocks until convergence, the cap, or a request for a new ρ. Under vmap the
+        # refactorisation is then a static count, not one per check.
+        def stage(outer):
+            i, carry, Kop = outer
+            x, z, y, rho, rho_new, k, status, want = carry
+            rho = jnp.where(want, rho_new, rho)
+            # i is not batched: stage 0 never refactorises, also under vmap (where the
+            # inner, batched cond becomes a select that refactorises every problem).
+            Kop = jax.lax.cond(
+                i > 0,
+                lambda: jax.lax.cond(want, lambda: kop(rho_vec(rho), sigma), lambda: Kop),
+                lambda: Kop,
+            )
+            carry = (x, z, y, rho, rho, k, status, jnp.zeros((), bool))
+            last = i == n_stages - 1
+            # ρ is re-estimated only after _RHO_INTERVAL steps at the current value: the
+            # residual ratio of the first few (warm-started) steps is noise, and acting on
+            # it sent ρ 5–20× off (a warm start then took 170 instead of 10 iterations).
+            min_blocks = k + max(1, -(-_RHO_INTERVAL // s.check_every))
+            carry = jax.lax.while_loop(
+                lambda c: (c[6] == UNSOLVED) & (c[5] < n_blocks) & ~c[7],
+                lambda c: block(c, Kop, ~last & (c[5] + 1 >= min_blocks)),
+                carry,
+            )
+            return i + 1, carry, Kop
+
+        # A while loop over the stages: once every problem (of a vmapped batch) is done,
+        # no further stage, and no further batched refactorisation, runs.
+        carry = (x, z, y, rho, rho, jnp.int32(0), init_status, jnp.zeros((), bool))
+        _, carry, _ = jax.lax.while_loop(
+            lambda o: (o[0] < n_stages) & (o[1][6] == UNSOLVED) & (o[1][5] < n_blocks),
+            stage,
+            (jnp.int32(0), carry, Kop),
+        )
+        x, z, y, rho, _, k, status, _ = carry
+        iters = k * s.check_every
     status = jnp.where(status == UNSOLVED, MAX_ITER, status)
-    iters = k * s.check_every
 
     r_p, r_d, e_p, e_d, _, _ = residuals(x, z, y)
     err = jnp.maximum(r_p / e_p, r_d / e_d)
     if s.polish:
-        xp, zp, yp, errp = _polish(
-            s, x, z, y, ls, us, is_eq, Ps, qs, Cf, CT, factor, lsolve, residuals, E, c, dt
+        # Only a solve that ran out of iterations is polished (a real branch unbatched;
+        # under vmap both sides run, so batched callers may prefer polish=False).
+        xp, zp, yp, errp = jax.lax.cond(
+            status == MAX_ITER,
+            lambda: _polish(
+                s, x, z, y, ls, us, is_eq, me, qs, Cf, Cbf, CbT, kkt, residuals, E, c, dt
+            ),
+            lambda: (x, z, y, jnp.asarray(jnp.inf, dt)),
         )
         # Check the candidate itself: under vmap, XLA CPU's vectorised max/maximum drop NaN
         # (batch >= ~50), so a NaN polish can report errp = 0 and be taken.
@@ -490,6 +606,8 @@ def _solve_jit_impl(s, P, q, A, b, G, h, lb, ub, init, numeric):
     # few WBC problems diverge in float32; 1e-4 solves all 64 of the benchmark set).
     default_sigma = 1e-6 if dt == jnp.float64 else 1e-4
     numeric = tuple(default_sigma if v is None else v for v in numeric)
+    if s.refine < 0:  # default: one refinement step in float32 (see _solve_core.step)
+        s = s._replace(refine=0 if dt == jnp.float64 else 1)
     prm = jnp.stack([cast(v) for v in numeric])
     if init is None:
         x0, y0, rho0 = jnp.zeros(n, dt), jnp.zeros(me + mi + n, dt), prm[3]
@@ -532,6 +650,8 @@ def solve(
     max_rho_updates: int = 3,
     polish: bool = True,
     polish_iters: int = 4,
+    fixed_iterations: bool = False,
+    refine: int | None = None,
 ) -> QPSolution:
     """Solve the convex QP ``min ½xᵀPx + qᵀx  s.t.  Ax = b, Gx ≤ h, lb ≤ x ≤ ub``.
 
@@ -560,8 +680,15 @@ def solve(
         scaling_iters: Ruiz equilibration passes (0 disables scaling).
         adaptive_rho: re-estimate ρ by residual balancing (refactorises when it moves 5×).
         max_rho_updates: at most this many ρ updates (refactorisations) per solve.
-        polish: refine the ADMM estimate on its active set.
+        polish: if the ADMM stops at ``max_iter``, refine its estimate on the active set
+            (accepted only when it lowers the KKT error; a converged solve is returned as
+            is). Under ``vmap`` the polish is computed for every problem of the batch.
         polish_iters: method-of-multipliers steps of the polish.
+        fixed_iterations: run exactly ``max_iter`` ADMM steps (static, unrolled between
+            the ρ stages) with no convergence test inside the loop, for batched GPU use;
+            ``status``/``converged`` are then those of the last iterate.
+        refine: iterative-refinement steps per ADMM step (default: 1 in float32, 0 in
+            float64); float32 without it reaches about 1e-4 relative on WBC QPs, not 1e-5.
 
     Returns:
         A :class:`QPSolution`. Invalid data (NaN anywhere, Inf in ``P, q, A, b, G``)
@@ -610,6 +737,13 @@ def solve(
         raise ValueError(f"leading (batch) axes do not broadcast: {batch_shapes}") from None
     if int(check_every) < 1:
         raise ValueError(f"check_every must be >= 1; got {check_every}")
+    fixed = 0
+    if fixed_iterations:
+        if not is_concrete(max_iter) or int(max_iter) != max_iter or int(max_iter) < 1:
+            raise ValueError(
+                f"fixed_iterations needs a static integer max_iter >= 1; got {max_iter}"
+            )
+        fixed = int(max_iter)
     numeric = (max_iter, tol, eps_infeasible, rho, sigma, alpha)
     for name, v in zip(
         ("max_iter", "tol", "eps_infeasible", "rho", "sigma"), numeric, strict=False
@@ -625,6 +759,8 @@ def solve(
         int(max_rho_updates),
         bool(polish),
         int(polish_iters),
+        -1 if refine is None else int(refine),
+        fixed,
     )
     numeric = tuple(float(v) if v is not None and is_concrete(v) else v for v in numeric)
     return _solve_jit(s, P, q, A, b, G, h, lb, ub, init, numeric)
