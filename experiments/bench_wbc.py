@@ -1,19 +1,33 @@
 """Benchmark of the momentum-based whole-body controller (thesis ch. 3) on Atlas in MJX.
 
-Measures, in one run on whatever backend JAX has (CPU here, GPU via the lead's batch):
+Measures, in one run on whatever backend JAX has (CPU here, GPU via the lead's batch), in
+this order, writing the JSON after every item so a run cut short keeps what it measured:
 
-1. single-world controller tick latency (median, p99, max) along a closed-loop run: host
-   loop alternating the jitted controller tick and a jitted ``mjx.step``, only the tick
-   timed (thesis Fig. 3-7: ~1 ms median, 1.67 ms max on an i7-6950X);
-2. closed-loop controlled steps/s (``mjx.step`` + controller) vs batch, and the split
-   between simulation and control (the same batch stepped with zero torques);
-3. the QP solver alone on a batch of real WBC problems (perturbed standing states):
-   ``jaxloco.qp`` vs jaxopt's ``BoxOSQP`` on the same problems, solves/s, iterations,
-   convergence and objective agreement; and BoxOSQP in the closed loop at one batch.
+1. ``closed_loop``: controlled steps/s (MJX step + controller, ``jaxloco.sim``) vs batch
+   for the default controller (condensed QP, projected Newton, at most 8 steps, warm started);
+   compile timed separately, one compile per batch size (the executable is reused for the
+   warm-up and the timed run);
+2. ``sim_control_split``: ``mjx.step`` alone (zero torques) at the same batch, the
+   controller alone (ticks on fixed data), and the fraction of closed-loop time each takes;
+3. ``closed_loop_solvers``: the same closed loop with the condensed QP solved by
+   ``jaxloco.qp`` (ADMM) and by jaxopt ``BoxOSQP``, at the largest batch;
+4. ``qp_compare``: the solvers alone on one batch of real WBC QPs (perturbed standing
+   states, cold start): full QP with ``jaxloco.qp`` and ``BoxOSQP``, condensed QP with
+   Newton, ``jaxloco.qp`` and ``BoxOSQP``; solves/s, iterations, convergence, centroidal
+   residual, objective vs the best;
+5. ``tick_latency`` (CPU by default): single-world controller tick from an AOT-compiled
+   executable in a host-driven closed loop (median, p99, max, Python dispatch included),
+   plus the per-tick time inside one executable (``lax.scan`` of ticks, no dispatch), for
+   the default controller reading the simulator's data, the same recomputing its own
+   kinematics, and the previous default (full QP, ``jaxloco.qp``, 100 iterations).
+
+``--budget-s`` bounds the run: an item that would start after the budget is recorded in
+``skipped`` instead.
 
 Usage::
 
-    .venv/bin/python experiments/bench_wbc.py --out experiments/results/bench_wbc.json [--quick]
+    .venv/bin/python experiments/bench_wbc.py --out experiments/results/bench_wbc.json \
+        [--quick] [--budget-s 170] [--batches 8192]
 
 Writes the JSON and a PNG (steps/s vs batch) next to it.
 """
@@ -40,7 +54,7 @@ from jaxloco import sim  # noqa: E402
 from jaxloco.control import momentum  # noqa: E402
 from jaxloco.control.balance import StandingController  # noqa: E402
 
-MAX_ITER = 100
+ADMM_ITER = 100  # jaxloco.qp / BoxOSQP iteration cap
 
 
 def _device() -> str:
@@ -48,78 +62,66 @@ def _device() -> str:
     return f"{jax.default_backend()}: {d.device_kind}"
 
 
-def tick_latency(robot, ctl, n_ticks: int, push_force=150.0) -> dict:
-    """Per-tick latency of the jitted controller in a host-driven closed loop (one world)."""
-    params = ctl.default_params()
-    d = sim.initial_data(robot, 1)
-    d = jax.tree_util.tree_map(lambda x: x[0], d)
-    state = ctl.init(params, d)
-    f = jax.jit(ctl.__call__)
-    pelvis = int(robot.mj_model.site_bodyid[robot.site_id("pelvis")])
-
-    @jax.jit
-    def step(d, ctrl, on):
-        xfrc = d.xfrc_applied.at[pelvis, 0].set(jnp.where(on, push_force, 0.0))
-        return mjx.step(robot.model, d.replace(ctrl=ctrl, xfrc_applied=xfrc))
-
+def _timed(f, *args):
     t = time.perf_counter()
-    state, ctrl = jax.block_until_ready(f(params, state, d))
-    compile_s = time.perf_counter() - t
-    jax.block_until_ready(step(d, ctrl, False))
-    times, iters = [], []
-    for k in range(n_ticks):
-        t = time.perf_counter()
-        state, ctrl = f(params, state, d)
-        ctrl.block_until_ready()
-        times.append(time.perf_counter() - t)
-        iters.append(int(state.info.qp.iterations))
-        d = step(d, ctrl, (k >= 50) & (k < 100))
-    ms = np.asarray(times[5:]) * 1e3
+    out = jax.block_until_ready(f(*args))
+    return out, time.perf_counter() - t
+
+
+def controllers(robot) -> dict:
+    """The controller configurations compared (name -> StandingController)."""
     return {
-        "solver": ctl.solver,
-        "ticks": len(ms),
-        "median_ms": float(np.median(ms)),
-        "p99_ms": float(np.percentile(ms, 99)),
-        "max_ms": float(ms.max()),
-        "mean_qp_iterations": float(np.mean(iters)),
-        "compile_s": compile_s,
-        "push_N": push_force,
+        "newton": StandingController(robot),
+        "newton_recompute": StandingController(robot, reuse_data=False),
+        "admm_condensed": StandingController(robot, solver="jaxloco", max_iter=ADMM_ITER),
+        "boxosqp_condensed": StandingController(robot, solver="boxosqp", max_iter=ADMM_ITER),
+        "full_jaxloco": StandingController(
+            robot, solver="jaxloco", formulation="full", max_iter=ADMM_ITER, solver_options=()
+        ),
     }
 
 
-def closed_loop(robot, ctl, batch: int, steps: int) -> dict:
-    """Closed-loop controlled steps/s at ``batch`` worlds (compile excluded)."""
+def _pushes(batch: int, dt):
+    rng = np.random.default_rng(0)
+    force = np.zeros((batch, 3))
+    force[:, :2] = rng.normal(size=(batch, 2)) * 50.0
+    return sim.Disturbances.pulse(jnp.asarray(force, dt), 0.02, 0.1)
+
+
+def closed_loop(robot, name, ctl, batch: int, steps: int) -> dict:
+    """Closed-loop controlled steps/s at ``batch`` worlds; one compile, timed apart."""
     fn = sim.make_simulator(robot, ctl, steps)
     d0 = sim.initial_data(robot, batch)
     params = sim.batch_params(ctl.default_params(), batch)
-    rng = np.random.default_rng(0)
-    force = np.zeros((batch, 3), np.float32)
-    force[:, :2] = rng.normal(size=(batch, 2)) * 50.0
-    push = sim.Disturbances.pulse(jnp.asarray(force), 0.02, 0.1)
+    push = _pushes(batch, d0.qvel.dtype)
     t = time.perf_counter()
-    fn.compile(params, d0, push)
+    exe = fn.compile(params, d0, push)
     compile_s = time.perf_counter() - t
-    t = time.perf_counter()
-    res = jax.block_until_ready(fn(params, d0, push))
-    wall = time.perf_counter() - t
-    s = res.summary
+    _, first = _timed(exe, params, d0, push)
+    res, wall = _timed(exe, params, d0, push)
+    s = jax.device_get(res.summary)
     return {
+        "controller": name,
         "solver": ctl.solver,
+        "formulation": ctl.formulation,
+        "qp_max_iter": ctl.max_iter,
         "batch": batch,
         "steps": steps,
-        "wall_s": wall,
         "compile_s": compile_s,
+        "first_run_s": first,
+        "wall_s": wall,
         "controlled_steps_per_s": batch * steps / wall,
         "qp_nonconverged_fraction": float(np.sum(s.qp_nonconverged) / (batch * steps)),
+        "qp_max_iterations": int(np.max(s.qp_max_iterations)),
+        "max_centroidal_residual": float(np.max(s.max_centroidal_residual)),
         "fall_rate": float(np.mean(s.fell)),
     }
 
 
 def sim_only(robot, batch: int, steps: int) -> dict:
-    """``mjx.step`` alone (zero torques) at ``batch`` worlds, for the sim/control split."""
+    """``mjx.step`` alone (zero torques) at ``batch`` worlds."""
     d0 = sim.initial_data(robot, batch)
 
-    @jax.jit
     def run(d):
         def body(d, _):
             return jax.vmap(lambda x: mjx.step(robot.model, x))(d), None
@@ -127,23 +129,44 @@ def sim_only(robot, batch: int, steps: int) -> dict:
         return jax.lax.scan(body, d, None, length=steps)[0]
 
     t = time.perf_counter()
-    run.lower(d0).compile()
+    exe = jax.jit(run).lower(d0).compile()
     compile_s = time.perf_counter() - t
-    jax.block_until_ready(run(d0))
+    _timed(exe, d0)
+    _, wall = _timed(exe, d0)
+    return {"batch": batch, "steps": steps, "compile_s": compile_s, "wall_s": wall}
+
+
+def control_only(robot, ctl, batch: int, steps: int) -> dict:
+    """The controller alone: ``steps`` ticks per world on fixed (forward) data."""
+    d0 = sim.initial_data(robot, batch)
+    params = sim.batch_params(ctl.default_params(), batch)
+
+    def one(p, d):
+        def body(s, _):
+            # Tie the data to the carry (a no-op numerically) so XLA cannot hoist the
+            # controller's data-dependent work out of the loop.
+            tiny = 1e-30 * s.info.tau[0]
+            dk = jax.tree_util.tree_map(
+                lambda x: x + tiny.astype(x.dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x,
+                d,
+            )
+            s, ctrl = ctl(p, s, dk)
+            return s, ctrl[0]
+
+        s, u = jax.lax.scan(body, ctl.init(p, d), None, length=steps)
+        return u
+
     t = time.perf_counter()
-    jax.block_until_ready(run(d0))
-    wall = time.perf_counter() - t
-    return {
-        "batch": batch,
-        "steps": steps,
-        "wall_s": wall,
-        "steps_per_s": batch * steps / wall,
-        "compile_s": compile_s,
-    }
+    exe = jax.jit(jax.vmap(one)).lower(params, d0).compile()
+    compile_s = time.perf_counter() - t
+    _timed(exe, params, d0)
+    _, wall = _timed(exe, params, d0)
+    return {"batch": batch, "steps": steps, "compile_s": compile_s, "wall_s": wall}
 
 
-def wbc_problems(robot, ctl, batch: int, seed: int = 0):
-    """A batch of real WBC QPs at perturbed standing states."""
+def wbc_problems(robot, batch: int, seed: int = 0):
+    """A batch of real WBC QPs (full form) at perturbed standing states."""
+    ctl = StandingController(robot, reuse_data=False)
     rng = np.random.default_rng(seed)
     q0 = np.asarray(robot.keyframes["stand"])
     q = np.repeat(q0[None], batch, 0)
@@ -151,32 +174,62 @@ def wbc_problems(robot, ctl, batch: int, seed: int = 0):
     q[:, 7:] += rng.uniform(-0.05, 0.05, size=(batch, robot.nq - 7))
     v = rng.normal(size=(batch, robot.nv)) * 0.2
     params = ctl.default_params()
-    build = jax.jit(jax.vmap(lambda q, v: ctl.build_qp(params, q, v)[0]))
     dt = robot.model.body_mass.dtype
-    return jax.block_until_ready(build(jnp.asarray(q, dt), jnp.asarray(v, dt)))
+
+    def build(q, v):
+        return ctl.build_qp(params, rb.make_data(robot, q, v))[0]
+
+    return jax.block_until_ready(jax.jit(jax.vmap(build))(jnp.asarray(q, dt), jnp.asarray(v, dt)))
 
 
-def qp_compare(qps, batch: int, repeats: int = 3) -> dict:
-    """``jaxloco.qp`` vs ``BoxOSQP`` on the same batch of WBC QPs (cold start)."""
-    out = {}
-    xs = {}
-    for solver in momentum.SOLVERS:
-        warm = jax.vmap(lambda qp, s=solver: momentum.init_warm_start(qp, s))(qps)
-        f = jax.jit(
-            jax.vmap(lambda qp, w, s=solver: momentum.solve(qp, w, solver=s, max_iter=MAX_ITER))
-        )
+QP_CASES = (
+    # name, formulation, solver, max_iter, options
+    ("full_jaxloco", "full", "jaxloco", ADMM_ITER, {}),
+    ("full_boxosqp", "full", "boxosqp", ADMM_ITER, {}),
+    ("condensed_newton", "condensed", "newton", 8, {}),
+    ("condensed_newton_20", "condensed", "newton", 20, {}),
+    ("condensed_jaxloco", "condensed", "jaxloco", ADMM_ITER, None),
+    ("condensed_boxosqp", "condensed", "boxosqp", ADMM_ITER, {}),
+)
+
+
+def qp_compare(robot, qps, nv: int, repeats: int = 3, keep_going=lambda: True) -> dict:
+    """All solvers on the same batch of WBC QPs from a cold start."""
+    from jaxloco.control.balance import FAST_QP_OPTIONS
+
+    out, objs = {}, {}
+    batch = int(qps.q.shape[0])
+    n_rho = qps.q.shape[-1] - nv
+    for name, form, solver, it, opts in QP_CASES:
+        if not keep_going():
+            out[name] = {"skipped": "budget"}
+            continue
+        opts = dict(FAST_QP_OPTIONS) if opts is None else opts
+        if form == "full":
+            warm = jax.vmap(lambda qp, s=solver: momentum.init_warm_start(qp, s))(qps)
+
+            def f(qp, w, s=solver, it=it, o=opts):
+                return momentum.solve(qp, w, solver=s, max_iter=it, **o)
+        else:
+            w0 = momentum.init_warm_start_condensed(n_rho, solver, qps.q.dtype)
+            warm = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (batch, *x.shape)), w0)
+
+            def f(qp, w, s=solver, it=it, o=opts):
+                return momentum.solve_condensed(qp, w, nv, solver=s, max_iter=it, **o)
+
         t = time.perf_counter()
-        x, _, info = jax.block_until_ready(f(qps, warm))
+        exe = jax.jit(jax.vmap(f)).lower(qps, warm).compile()
         compile_s = time.perf_counter() - t
         walls = []
         for _ in range(repeats):
-            t = time.perf_counter()
-            x, _, info = jax.block_until_ready(f(qps, warm))
-            walls.append(time.perf_counter() - t)
+            (x, _, info), w = _timed(exe, qps, warm)
+            walls.append(w)
         wall = float(np.min(walls))
-        xs[solver] = np.asarray(x)
-        obj = np.asarray(jax.vmap(lambda qp, x: 0.5 * x @ qp.P @ x + qp.q @ x)(qps, x))
-        out[solver] = {
+        objs[name] = np.asarray(jax.vmap(lambda qp, x: 0.5 * x @ qp.P @ x + qp.q @ x)(qps, x))
+        out[name] = {
+            "formulation": form,
+            "solver": solver,
+            "max_iter": it,
             "batch": batch,
             "solves_per_s": batch / wall,
             "wall_s": wall,
@@ -184,15 +237,75 @@ def qp_compare(qps, batch: int, repeats: int = 3) -> dict:
             "converged_fraction": float(np.mean(info.converged)),
             "mean_iterations": float(np.mean(info.iterations)),
             "max_centroidal_residual": float(np.max(info.centroidal_residual)),
-            "median_objective": float(np.median(obj)),
+            "median_objective": float(np.median(objs[name])),
         }
-        out[solver]["_obj"] = obj
-    a, b = out["jaxloco"].pop("_obj"), out["boxosqp"].pop("_obj")
-    out["objective_rel_diff_median"] = float(np.median(np.abs(a - b) / np.maximum(np.abs(a), 1)))
-    out["x_max_abs_diff_median"] = float(
-        np.median(np.max(np.abs(xs["jaxloco"] - xs["boxosqp"]), axis=-1))
-    )
+    if objs:
+        best = np.min(np.stack(list(objs.values())), axis=0)
+        for name, o in objs.items():
+            rel = (o - best) / np.maximum(np.abs(best), 1.0)
+            out[name]["objective_gap_rel_median"] = float(np.median(rel))
+            out[name]["objective_gap_rel_p95"] = float(np.percentile(rel, 95))
     return out
+
+
+def tick_latency(robot, name, ctl, n_ticks: int, push_force=150.0, scan_ticks=200) -> dict:
+    """Single-world tick latency: host loop (dispatch included) and in-executable."""
+    params = ctl.default_params()
+    d = jax.tree_util.tree_map(lambda x: x[0], sim.initial_data(robot, 1))
+    state = ctl.init(params, d)
+    pelvis = int(robot.mj_model.site_bodyid[robot.site_id("pelvis")])
+    m = robot.model
+    t = time.perf_counter()
+    tick = jax.jit(ctl.__call__).lower(params, state, d).compile()
+    compile_s = time.perf_counter() - t
+
+    def post(d, ctrl, on):
+        xfrc = d.xfrc_applied.at[pelvis, 0].set(jnp.where(on, push_force, 0.0))
+        return sim.stages_after_control(m, d.replace(ctrl=ctrl, xfrc_applied=xfrc))
+
+    pre = jax.jit(lambda d: sim.stages_before_control(m, d)).lower(d).compile()
+    d = pre(d)
+    state, ctrl = tick(params, state, d)
+    post = jax.jit(post).lower(d, ctrl, jnp.bool_(False)).compile()
+    times, iters = [], []
+    for k in range(n_ticks):
+        t = time.perf_counter()
+        state, ctrl = tick(params, state, d)
+        ctrl.block_until_ready()
+        times.append(time.perf_counter() - t)
+        iters.append(int(state.info.qp.iterations))
+        d = pre(post(d, ctrl, jnp.bool_((k >= 50) & (k < 100))))
+    ms = np.asarray(times[5:]) * 1e3
+
+    def many(p, s, d):
+        def body(s, _):
+            tiny = 1e-30 * s.info.tau[0]  # see control_only
+            dk = jax.tree_util.tree_map(
+                lambda x: x + tiny.astype(x.dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x,
+                d,
+            )
+            s, u = ctl(p, s, dk)
+            return s, u[0]
+
+        return jax.lax.scan(body, s, None, length=scan_ticks)[1]
+
+    exe = jax.jit(many).lower(params, state, d).compile()
+    jax.block_until_ready(exe(params, state, d))
+    walls = [_timed(exe, params, state, d)[1] for _ in range(5)]
+    return {
+        "controller": name,
+        "solver": ctl.solver,
+        "formulation": ctl.formulation,
+        "reuse_data": ctl.reuse_data,
+        "ticks": len(ms),
+        "median_ms": float(np.median(ms)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "max_ms": float(ms.max()),
+        "in_executable_ms": float(np.min(walls) / scan_ticks * 1e3),
+        "mean_qp_iterations": float(np.mean(iters)),
+        "compile_s": compile_s,
+        "push_N": push_force,
+    }
 
 
 def main(argv=None) -> int:
@@ -201,6 +314,7 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true")
     p.add_argument("--batches", type=int, nargs="*", default=None)
     p.add_argument("--steps", type=int, default=None, help="closed-loop ticks per run")
+    p.add_argument("--budget-s", type=float, default=170.0, help="start no item after this")
     p.add_argument(
         "--tick-latency",
         choices=("auto", "on", "off"),
@@ -208,75 +322,127 @@ def main(argv=None) -> int:
         help="single-world tick latency (auto: CPU only)",
     )
     args = p.parse_args(argv)
+    t_start = time.perf_counter()
     gpu = jax.default_backend() == "gpu"
     if args.batches:
-        batches = args.batches
+        batches = sorted(args.batches, reverse=True)
     elif gpu:
-        # Each batch size is one closed-loop compile (+ one sim-only): keep the list short.
-        batches = [4096] if args.quick else [1024, 8192]
+        batches = [8192] if args.quick else [8192, 32768]  # target batch first
     else:
-        batches = [1, 4] if args.quick else [1, 4, 16]
+        batches = [4] if args.quick else [4, 1]
     steps = args.steps or (50 if args.quick else 100)
-    n_ticks = 150 if args.quick else 600
+    n_ticks = 150 if args.quick else 400
     qp_batch = 4096 if gpu else 64
 
     robot = rb.load("atlas")
+    ctls = controllers(robot)
     result = {
         "device": _device(),
         "backend": jax.default_backend(),
         "host": platform.processor() or platform.machine(),
         "jax": jax.__version__,
         "quick": args.quick,
-        "qp_max_iter": MAX_ITER,
+        "budget_s": args.budget_s,
+        "default_controller": {"formulation": "condensed", "solver": "newton", "max_iter": 8},
+        "closed_loop": [],
+        "sim_control_split": [],
+        "closed_loop_solvers": [],
+        "qp_compare": {},
+        "tick_latency": [],
+        "skipped": [],
     }
-    ctls = {s: StandingController(robot, solver=s, max_iter=MAX_ITER) for s in momentum.SOLVERS}
     args.out.parent.mkdir(parents=True, exist_ok=True)
 
-    def save():  # after every stage, so an interrupted run keeps what it measured
+    def save():
+        result["elapsed_s"] = time.perf_counter() - t_start
         args.out.write_text(json.dumps(result, indent=2))
 
-    if args.tick_latency == "on" or (args.tick_latency == "auto" and not gpu):
-        print("tick latency ...", file=sys.stderr)
-        result["tick_latency"] = [tick_latency(robot, ctls[s], n_ticks) for s in momentum.SOLVERS]
-    else:
-        result["tick_latency"] = []
-    save()
-
-    print("QP comparison ...", file=sys.stderr)
-    qps = wbc_problems(robot, ctls["jaxloco"], qp_batch)
-    result["qp_compare"] = qp_compare(qps, qp_batch)
-    save()
-
-    rows, split = [], []
-    result["closed_loop"] = rows
-    result["sim_control_split"] = split
-    for b in batches:
-        print(f"closed loop batch {b} ...", file=sys.stderr)
-        rows.append(closed_loop(robot, ctls["jaxloco"], b, steps))
-        s = sim_only(robot, b, steps)
-        cl = rows[-1]
-        split.append(
-            {
-                "batch": b,
-                "sim_only_steps_per_s": s["steps_per_s"],
-                "closed_loop_steps_per_s": cl["controlled_steps_per_s"],
-                "sim_fraction_of_time": s["wall_s"] / cl["wall_s"],
-            }
-        )
+    def attempt(label, fn):
+        """Run one item unless the budget is spent; record errors and skips."""
+        if time.perf_counter() - t_start > args.budget_s:
+            result["skipped"].append({"item": label, "reason": "budget"})
+            save()
+            return None
+        print(f"{label} ...", file=sys.stderr, flush=True)
+        try:
+            out = fn()
+        except Exception as e:  # noqa: BLE001 - keep the other measurements
+            result["skipped"].append({"item": label, "reason": f"{type(e).__name__}: {e}"})
+            out = None
         save()
-    print("closed loop with BoxOSQP ...", file=sys.stderr)
-    rows.append(closed_loop(robot, ctls["boxosqp"], batches[-1], steps))
-    best = max(r["controlled_steps_per_s"] for r in rows)
+        return out
+
+    for b in batches:
+        row = attempt(
+            f"closed loop newton batch {b}",
+            lambda b=b: closed_loop(robot, "newton", ctls["newton"], b, steps),
+        )
+        if row is None:
+            continue
+        result["closed_loop"].append(row)
+        save()
+        s = attempt(f"sim only batch {b}", lambda b=b: sim_only(robot, b, steps))
+        c = attempt(
+            f"control only batch {b}", lambda b=b: control_only(robot, ctls["newton"], b, steps)
+        )
+        split = {"batch": b, "closed_loop_steps_per_s": row["controlled_steps_per_s"]}
+        if s:
+            split.update(
+                sim_only_steps_per_s=b * steps / s["wall_s"],
+                sim_fraction_of_time=s["wall_s"] / row["wall_s"],
+                sim_compile_s=s["compile_s"],
+            )
+        if c:
+            split.update(
+                control_only_steps_per_s=b * steps / c["wall_s"],
+                control_fraction_of_time=c["wall_s"] / row["wall_s"],
+                control_compile_s=c["compile_s"],
+            )
+        result["sim_control_split"].append(split)
+        save()
+        if b == batches[0]:
+            for name in ("boxosqp_condensed", "admm_condensed"):
+                r = attempt(
+                    f"closed loop {name} batch {b}",
+                    lambda n=name, b=b: closed_loop(robot, n, ctls[n], b, steps),
+                )
+                if r:
+                    result["closed_loop_solvers"].append(r)
+                    save()
+
+    def qp_stage():
+        qps = wbc_problems(robot, qp_batch)
+        budget = lambda: time.perf_counter() - t_start <= args.budget_s  # noqa: E731
+        return qp_compare(robot, qps, robot.nv, keep_going=budget)
+
+    result["qp_compare"] = attempt("QP comparison", qp_stage) or {}
+    save()
+
+    if args.tick_latency == "on" or (args.tick_latency == "auto" and not gpu):
+        for name in ("newton", "newton_recompute", "full_jaxloco"):
+            r = attempt(
+                f"tick latency {name}", lambda n=name: tick_latency(robot, n, ctls[n], n_ticks)
+            )
+            if r:
+                result["tick_latency"].append(r)
+                save()
+
+    rows = result["closed_loop"] + result["closed_loop_solvers"]
+    best = max((r["controlled_steps_per_s"] for r in rows), default=None)
+    lat = [r for r in result["tick_latency"] if r["controller"] == "newton"]
     result["best_controlled_steps_per_s"] = best
-    lat = result["tick_latency"]
     result["targets"] = {
         "tick_p99_ms_le_1": (lat[0]["p99_ms"] <= 1.0) if lat else None,
-        "controlled_steps_per_s_ge_1e6": best >= 1e6,
+        "controlled_steps_per_s_ge_1e6": (best >= 1e6) if best else None,
+        "closed_loop_compile_s_le_30": (
+            max(r["compile_s"] for r in result["closed_loop"]) <= 30.0
+            if result["closed_loop"]
+            else None
+        ),
     }
-
     save()
     _plot(result, args.out.with_suffix(".png"))
-    print(json.dumps({"tick_latency": result["tick_latency"], "best": best}, indent=1))
+    print(json.dumps({"targets": result["targets"], "best": best}, indent=1))
     return 0
 
 
@@ -286,23 +452,27 @@ def _plot(result, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for solver in momentum.SOLVERS:
-        r = [x for x in result["closed_loop"] if x["solver"] == solver]
-        if r:
-            ax.loglog(
-                [x["batch"] for x in r],
-                [x["controlled_steps_per_s"] for x in r],
-                "o-",
-                label=f"closed loop, {solver}",
-            )
-    sp = result["sim_control_split"]
-    ax.loglog(
-        [x["batch"] for x in sp],
-        [x["sim_only_steps_per_s"] for x in sp],
-        "s--",
-        label="mjx.step only",
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    rows = result["closed_loop"] + result["closed_loop_solvers"]
+    for name in dict.fromkeys(r["controller"] for r in rows):
+        r = sorted((x for x in rows if x["controller"] == name), key=lambda x: x["batch"])
+        ax.loglog(
+            [x["batch"] for x in r],
+            [x["controlled_steps_per_s"] for x in r],
+            "o-",
+            label=f"closed loop, {name}",
+        )
+    sp = sorted(
+        (x for x in result["sim_control_split"] if "sim_only_steps_per_s" in x),
+        key=lambda x: x["batch"],
     )
+    if sp:
+        ax.loglog(
+            [x["batch"] for x in sp],
+            [x["sim_only_steps_per_s"] for x in sp],
+            "s--",
+            label="mjx.step only",
+        )
     ax.axhline(1e6, color="r", ls=":", label="target 1e6")
     ax.set_xlabel("batch (worlds)")
     ax.set_ylabel("steps / s")

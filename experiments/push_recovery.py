@@ -49,14 +49,16 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=None, help="simulated time, s")
     p.add_argument("--push-duration", type=float, default=0.1)
     p.add_argument("--max-ratio", type=float, default=2.0)
-    p.add_argument("--solver", default="jaxloco")
+    p.add_argument("--solver", default="newton", choices=("newton", "jaxloco", "boxosqp"))
     args = p.parse_args(argv)
     n_dir = args.directions or (2 if args.quick else 8)
     n_lev = args.levels or (6 if args.quick else 16)
     duration = args.duration or (1.5 if args.quick else 2.5)
 
     robot = rb.load("atlas")
-    ctl = StandingController(robot, solver=args.solver, max_iter=100)
+    ctl = StandingController(
+        robot, solver=args.solver, max_iter=8 if args.solver == "newton" else 100
+    )
     params = ctl.default_params()
     com_ref = np.asarray(params.com_ref)
     corners = stand._corner_positions(robot)

@@ -1,12 +1,16 @@
 """Closed-loop batched simulation: a controller driving MJX worlds (thesis 3.5, 3.6).
 
-:func:`simulate` runs ``steps`` control ticks for a batch of worlds: each tick calls the
-controller ``(params, state, mjx_data) -> (state, ctrl)`` on the measured state, applies
-the torques and any scheduled push (an external force on the pelvis), and advances MJX
-by one step (the model's ``timestep``, 2 ms for Atlas, i.e. 500 Hz control as in the
-thesis). Ticks are a ``lax.scan``; worlds are ``vmap``-ped. MuJoCo's JAX implementation
-(differentiable) is the default; ``impl="warp"`` uses MJX's Warp implementation (faster,
-not differentiable; needs the ``mujoco_warp`` package, which is not installed here).
+:func:`simulate` runs ``steps`` control ticks for a batch of worlds: each tick runs MJX's
+position and velocity stages (:func:`stages_before_control`), calls the controller
+``(params, state, mjx_data) -> (state, ctrl)`` on that data (so it reuses the simulator's
+kinematics, mass matrix and bias forces instead of recomputing them), applies the torques
+and any scheduled push (an external force on the pelvis), and finishes the MJX step
+(:func:`stages_after_control`; the two halves equal ``mjx.step``), one model ``timestep``
+(2 ms for Atlas, i.e. 500 Hz control as in the thesis). Ticks are a ``lax.scan``; worlds
+are ``vmap``-ped. MuJoCo's JAX implementation (differentiable) is the default;
+``impl="warp"`` uses MJX's Warp implementation (faster, not differentiable; needs the
+``mujoco_warp`` package, which is not installed here, and a controller with
+``reuse_data=False``).
 
 Logs are recorded every ``log_every`` ticks on request (:class:`SimLog`); per-world
 summaries (falls, CoM error, QP failures, torque saturation, friction-cone violation) are
@@ -30,6 +34,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from mujoco import mjx
 
 from jaxloco import robot as rb
@@ -130,16 +135,30 @@ class SimResult(NamedTuple):
 
 
 def initial_data(robot: rb.Robot, batch: int, q=None, v=None, model: mjx.Model | None = None):
-    """``batch`` copies of an ``mjx.Data`` at ``q`` (default: the ``stand`` keyframe),
-    after ``mjx.forward``."""
+    """``batch`` copies of an ``mjx.Data`` at ``q`` (default: the ``stand`` keyframe) and
+    ``v`` (default 0), after forward dynamics.
+
+    For the robot's own (JAX) model the forward pass runs in MuJoCo C and is converted by
+    ``mjx.put_data`` (milliseconds; an eager ``mjx.forward`` takes minutes on a small
+    CPU); otherwise a jitted ``mjx.forward``."""
     if batch < 1:
         raise ValueError(f"batch must be >= 1; got {batch}")
-    q = robot.keyframes["stand"] if q is None else jnp.asarray(q)
-    model = robot.model if model is None else model
-    d = mjx.make_data(model).replace(qpos=jnp.asarray(q))
-    if v is not None:
-        d = d.replace(qvel=jnp.asarray(v))
-    d = mjx.forward(model, d)
+    q = robot.keyframes["stand"] if q is None else q
+    if model is None or model is robot.model:
+        import mujoco
+
+        mj = robot.mj_model
+        dc = mujoco.MjData(mj)
+        dc.qpos[:] = np.asarray(q, float)
+        if v is not None:
+            dc.qvel[:] = np.asarray(v, float)
+        mujoco.mj_forward(mj, dc)
+        d = mjx.put_data(mj, dc, impl="jax")
+    else:
+        d = mjx.make_data(model).replace(qpos=jnp.asarray(q))
+        if v is not None:
+            d = d.replace(qvel=jnp.asarray(v))
+        d = jax.jit(mjx.forward)(model, d)
     return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (batch, *x.shape)), d)
 
 
@@ -168,15 +187,49 @@ def _pelvis_body(robot: rb.Robot) -> int:
     return int(robot.mj_model.site_bodyid[robot.site_id("pelvis")])
 
 
-def _tick_fn(robot, controller, model, pelvis):
+def stages_before_control(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """The first half of ``mjx.step``: position and velocity stages (kinematics, CoM,
+    inertias, mass matrix and its factor, collision, constraints, velocities, passive and
+    bias forces). Nothing here depends on ``ctrl`` or ``xfrc_applied``, so a controller
+    can read these quantities before choosing its torques."""
+    d = mjx.fwd_position(m, d)
+    d = mjx.sensor_pos(m, d)
+    d = mjx.fwd_velocity(m, d)
+    return mjx.sensor_vel(m, d)
+
+
+def stages_after_control(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """The rest of ``mjx.step`` after :func:`stages_before_control`: actuation, smooth
+    acceleration, the constraint solver and the integrator. The two together equal
+    ``mjx.step(m, d)`` (the tests check it)."""
+    d = mjx.fwd_actuation(m, d)
+    d = mjx.fwd_acceleration(m, d)
+    if d._impl.efc_J.size == 0:
+        d = d.replace(qacc=d.qacc_smooth)
+    else:
+        d = mjx.solve(m, d)
+        d = mjx.sensor_acc(m, d)
+    integrator = m.opt.integrator
+    if integrator == mjx.IntegratorType.EULER:
+        return mjx.euler(m, d)
+    if integrator == mjx.IntegratorType.RK4:
+        return mjx.rungekutta4(m, d)
+    if integrator == mjx.IntegratorType.IMPLICITFAST:
+        return mjx.implicit(m, d)
+    raise NotImplementedError(f"integrator {integrator} not implemented")
+
+
+def _tick_fn(robot, controller, model, pelvis, split: bool):
     def tick(carry, _):
         params, cstate, d, push, summ = carry
+        if split:  # one kinematics pass per tick, shared by the controller and MJX
+            d = stages_before_control(model, d)
         cstate, ctrl = controller(params, cstate, d)
         t = d.time
         on = (t >= push.t_start) & (t < push.t_start + push.duration)
         xfrc = d.xfrc_applied.at[pelvis, :3].set(jnp.where(on, push.force, 0.0))
         d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype), xfrc_applied=xfrc)
-        d = mjx.step(model, d)
+        d = stages_after_control(model, d) if split else mjx.step(model, d)
         info = cstate.info
         f = info.forces
         ft = jnp.linalg.norm(f[:, :2], axis=-1)
@@ -214,9 +267,6 @@ def _log_entry(cstate, d) -> SimLog:
         pelvis_z=d.qpos[2],
         qpos=d.qpos,
     )
-
-
-_CACHE: dict = {}
 
 
 class Simulator:
@@ -266,9 +316,12 @@ def _rollout(robot, controller, impl: str, steps: int, log_every: int) -> Simula
 
 
 def _build_rollout(robot, controller, impl: str, steps: int, log_every: int):
+    split = impl == "jax"
+    if not split and getattr(controller, "reuse_data", False):
+        raise ValueError(f"impl={impl!r} needs a controller with reuse_data=False")
     model = sim_model(robot, impl)
     pelvis = _pelvis_body(robot)
-    tick = _tick_fn(robot, controller, model, pelvis)
+    tick = _tick_fn(robot, controller, model, pelvis, split)
 
     def one_world(params, d, push):
         cstate = controller.init(params, d)

@@ -1,10 +1,12 @@
 """Tests of the momentum QP and standing controller on Atlas (thesis 3.3.3, 3.3.4, 3.4.3),
-float64, against MuJoCo C and Clarabel. One jitted controller tick is compiled per module."""
+float64, against MuJoCo C and Clarabel. Two jitted controller ticks are compiled per module:
+the default (condensed QP, projected Newton) and the full QP with ``jaxloco.qp``."""
 
 import jax
 import mujoco
 import numpy as np
 import pytest
+from mujoco import mjx
 
 from jaxloco import robot as rb
 from jaxloco._paths import MODELS_DIR
@@ -17,19 +19,36 @@ _KIN_TOL = 1e-9  # Jacobians, biases vs MuJoCo C
 _FD_TOL = 1e-5  # vs central differences
 _QACC_TOL = 1e-6  # inverse dynamics -> MuJoCo forward dynamics (relative to |vdot|)
 _CLARABEL_TOL = 1e-5  # relative objective
+_FULL_TOL = 2e-3  # condensed vs full (jaxloco.qp, ADMM) solution, relative to max |x|
+
+
+def _state(robot):
+    rng = np.random.default_rng(0)
+    q = np.array(robot.keyframes["stand"], dtype=float)
+    q[:3] += [0.01, -0.005, -0.01]
+    q[7:] += rng.uniform(-0.05, 0.05, size=robot.nq - 7)
+    v = 0.1 * rng.normal(size=robot.nv)
+    return q, v
 
 
 @pytest.fixture(scope="module")
 def tick64():
     with jax.enable_x64(True):
         robot = rb.load("atlas")
-        ctl = StandingController(robot, max_iter=4000, tol=1e-8)
+        # reuse_data=False: the tick runs its own MJX stages from qpos/qvel (tested here
+        # against MuJoCo C); test_terms_from_data_equal_recomputed covers reuse_data=True.
+        ctl = StandingController(robot, max_iter=20, tol=1e-10, reuse_data=False)
+        full = StandingController(
+            robot,
+            formulation="full",
+            solver="jaxloco",
+            max_iter=4000,
+            tol=1e-8,
+            solver_options=(),
+            reuse_data=False,
+        )
         params = ctl.default_params()
-        rng = np.random.default_rng(0)
-        q = np.array(robot.keyframes["stand"], dtype=float)
-        q[:3] += [0.01, -0.005, -0.01]
-        q[7:] += rng.uniform(-0.05, 0.05, size=robot.nq - 7)
-        v = 0.1 * rng.normal(size=robot.nv)
+        q, v = _state(robot)
         data = rb.make_data(robot, q, v)
         state = ctl.init(params, data)
         traces = [0]
@@ -43,6 +62,7 @@ def tick64():
         jax.block_until_ready(out)
         out2 = f(params, out[0], data)  # warm-started second tick
         jax.block_until_ready(out2)
+        out_full = jax.jit(full.tick)(params, full.init(params, data), data)
         yield dict(
             robot=robot,
             ctl=ctl,
@@ -51,6 +71,7 @@ def tick64():
             v=v,
             out=out,
             out2=out2,
+            out_full=out_full,
             traces=traces,
             state=state,
             data=data,
@@ -137,6 +158,11 @@ def test_terms_match_mujoco_c(tick64):
         mujoco.mj_subtreeVel(mj, dd)
         return np.r_[dd.subtree_angmom[1], mj.body_subtreemass[1] * dd.subtree_linvel[1]]
 
+    M = np.zeros((mj.nv, mj.nv))
+    mujoco.mj_fullM(mj, M, d.qM) if hasattr(d, "qM") else mujoco.mj_fullM(mj, d, M)
+    np.testing.assert_allclose(np.asarray(T.M), M, atol=_KIN_TOL)
+    np.testing.assert_allclose(np.asarray(T.bias), d.qfrc_bias, atol=_KIN_TOL)
+    np.testing.assert_allclose(np.asarray(T.passive), d.qfrc_passive, atol=_KIN_TOL)
     np.testing.assert_allclose(np.asarray(T.A) @ v, momentum_at(0.0), atol=1e-9)
     np.testing.assert_allclose(np.asarray(T.com), d.subtree_com[1], atol=1e-12)
     h = 1e-6
@@ -202,11 +228,74 @@ def test_desired_momentum_rate_is_icp_law(tick64):
 def test_warm_start_and_no_recompile(tick64):
     s1 = tick64["out"][0].info.qp
     s2 = tick64["out2"][0].info.qp
-    assert bool(s2.converged)
+    assert bool(s1.converged) and bool(s2.converged)
     assert int(s2.iterations) <= int(s1.iterations)
+    assert int(s1.iterations) <= 6  # projected Newton from a cold start
     assert tick64["traces"][0] == 1
+
+
+def test_condensed_equals_full_qp(tick64):
+    """Eliminating vdot (momentum.condense) keeps the minimiser of the full QP."""
+    _, _, qp, aux = tick64["out"]
+    state_f, _, qp_f, aux_f = tick64["out_full"]
+    assert bool(state_f.info.qp.converged)
+    np.testing.assert_allclose(np.asarray(qp.P), np.asarray(qp_f.P))
+    x, xf = np.asarray(aux["x"]), np.asarray(aux_f["x"])
+    P, q = np.asarray(qp.P), np.asarray(qp.q)
+    obj, obj_f = 0.5 * x @ P @ x + q @ x, 0.5 * xf @ P @ xf + q @ xf
+    assert obj <= obj_f + _CLARABEL_TOL * abs(obj_f)  # the condensed solve is not worse
+    np.testing.assert_allclose(obj, obj_f, rtol=_CLARABEL_TOL)
+    np.testing.assert_allclose(x, xf, atol=_FULL_TOL * np.abs(xf).max())
+
+
+def test_condense_is_exact_reparametrisation(tick64):
+    """For any rho, (vdot0 + K rho, rho) satisfies the equalities, and the reduced cost
+    differs from the full one by a constant."""
+    _, _, qp, _ = tick64["out"]
+    nv = tick64["robot"].nv
+    with jax.enable_x64(True):
+        c = jax.jit(momentum.condense, static_argnums=1)(qp, nv)
+    P, q, E, f = (np.asarray(a) for a in (qp.P, qp.q, qp.E, qp.f))
+    H, g, K, v0 = (np.asarray(a) for a in (c.H, c.g, c.K, c.vdot0))
+    np.testing.assert_allclose(H, np.asarray(c.W).T @ np.asarray(c.W) + np.diag(c.e), atol=1e-9)
+    rng = np.random.default_rng(1)
+    gaps = []
+    for _ in range(3):
+        rho = rng.uniform(0, 100, size=g.size)
+        x = np.r_[v0 + K @ rho, rho]
+        np.testing.assert_allclose(E @ x, f, atol=_CENTROIDAL_TOL)
+        gaps.append((0.5 * x @ P @ x + q @ x) - (0.5 * rho @ H @ rho + g @ rho))
+    np.testing.assert_allclose(gaps, gaps[0], rtol=1e-9, atol=1e-6)
+
+
+def test_terms_from_data_equal_recomputed(tick64):
+    """reuse_data=True reads the same terms from an mjx.Data filled by MuJoCo C's forward
+    pass (as mjx.put_data converts it) as the tick computes with its own MJX stages."""
+    robot, q, v = tick64["robot"], tick64["q"], tick64["v"]
+    T = tick64["out"][3]["terms"]
+    mj = robot.mj_model
+    d = mujoco.MjData(mj)
+    d.qpos[:], d.qvel[:] = q, v
+    mujoco.mj_forward(mj, d)
+    with jax.enable_x64(True):
+        dx = mjx.put_data(mj, d, impl="jax")
+        reuse = StandingController(robot)
+        T2 = jax.jit(reuse.terms)(dx)
+    for name in ("com", "J", "Jdot_v", "A", "Adot_v", "M", "bias", "passive"):
+        np.testing.assert_allclose(
+            np.asarray(getattr(T2, name)), np.asarray(getattr(T, name)), atol=1e-8, err_msg=name
+        )
 
 
 def test_bad_solver_name():
     with pytest.raises(ValueError):
         momentum.solve(None, None, solver="gurobi")
+    with pytest.raises(ValueError):
+        momentum.solve_condensed(None, None, 36, solver="gurobi")
+    robot = rb.load("atlas")
+    with pytest.raises(ValueError):
+        StandingController(robot, solver="newton", formulation="full")
+    with pytest.raises(ValueError):
+        StandingController(robot, formulation="sparse")
+    with pytest.raises(ValueError):
+        StandingController(robot, max_iter=0)

@@ -2,9 +2,10 @@
 
 One closed loop (3 Atlas worlds, 60 ticks = 0.12 s, log every 10 ticks) is compiled per
 module: the CLI run compiles it and the direct ``simulate`` call reuses the executable.
-Compiling it takes ~5 min on the shared 2-core CPU (MJX Atlas step + controller + QP under
-``vmap``/``scan``), so those tests are marked slow; input validation and the LIP bound run in
-``make test``."""
+Compiling it takes 2-4 min on the shared 2-core CPU (mostly the MJX Atlas step under
+``vmap``/``scan``), so those tests are marked slow, as is the check that the split step
+(controller between MJX's stages) equals ``mjx.step``; input validation and the LIP bound
+run in ``make test``."""
 
 import argparse
 import json
@@ -21,7 +22,7 @@ from jaxloco.control import stand
 from jaxloco.control.balance import StandingController
 
 _BATCH, _DURATION, _LOG = 3, 0.12, 10
-_MAX_ITER = 100
+_MAX_ITER = 8  # Newton steps (the CLI default)
 _COM_TOL = 2e-3  # m, unpushed world over 0.12 s
 _RESIDUAL_TOL = 0.05  # N: float32 QP momentum balance (|w_g| = 1.7e3 N)
 
@@ -36,8 +37,9 @@ def run(tmp_path_factory):
         push_duration=0.1,
         out=out,
         seed=3,
-        solver="jaxloco",
-        max_iter=_MAX_ITER,
+        solver="newton",
+        formulation="condensed",
+        max_iter=None,
         impl="jax",
         log_every=_LOG,
         no_render=True,
@@ -45,7 +47,7 @@ def run(tmp_path_factory):
     assert stand.run(args) == 0
     summary = json.loads((out / "summary.json").read_text())
     robot = rb.load("atlas")
-    ctl = StandingController(robot, max_iter=_MAX_ITER)
+    ctl = StandingController(robot)
     steps = summary["steps"]
     force, t0, dur = stand.make_pushes(_BATCH, 400.0, 0.1, 3)
     # Push every world from t = 0 so the short horizon sees the push.
@@ -79,6 +81,7 @@ def test_cli_outputs(run):
         assert key in s
     assert s["fall_rate"] == 0.0
     assert s["qp_nonconverged"] == 0
+    assert s["qp_max_iter"] == _MAX_ITER and s["solver"] == "newton"
     assert s["controlled_steps_per_s"] > 0
     assert s["steps"] == 60 and s["batch"] == _BATCH
     assert s["max_com_error_unpushed_m"] < _COM_TOL
@@ -128,13 +131,36 @@ def test_cop_inside_support(run):
 
 
 @pytest.mark.slow
+def test_split_step_equals_mjx_step(run):
+    """stages_before_control + stages_after_control == mjx.step, with torques and a push."""
+    robot = run["robot"]
+    m = robot.model
+    d = jax.tree_util.tree_map(lambda x: x[1], run["res"].data)  # a pushed, moving world
+    rng = np.random.default_rng(0)
+    ctrl = jnp.asarray(rng.uniform(-20, 20, robot.nu), d.ctrl.dtype)
+    xfrc = d.xfrc_applied.at[1, :3].set(jnp.array([50.0, -30.0, 0.0], d.xfrc_applied.dtype))
+    d = d.replace(ctrl=ctrl, xfrc_applied=xfrc)
+
+    @jax.jit
+    def both(d):
+        split = sim.stages_after_control(m, sim.stages_before_control(m, d))
+        return split, mjx.step(m, d)
+
+    a, b = both(d)
+    for name in ("qpos", "qvel", "qacc", "time"):
+        np.testing.assert_allclose(
+            np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), atol=1e-5, err_msg=name
+        )
+
+
+@pytest.mark.slow
 def test_simulator_is_reused(run):
     fn = sim.make_simulator(run["robot"], run["ctl"], run["steps"], log_every=_LOG)
     assert len(fn._compiled) == 1  # the CLI's AOT executable served simulate()
     assert (
         sim.make_simulator(
             run["robot"],
-            StandingController(run["robot"], max_iter=_MAX_ITER),
+            StandingController(run["robot"]),
             run["steps"],
             log_every=_LOG,
         )
@@ -179,6 +205,8 @@ def test_bad_inputs():
         sim.sim_model(robot, "cuda")
     with pytest.raises(ValueError):
         StandingController(robot, solver="gurobi")
+    with pytest.raises(ValueError):
+        sim.make_simulator(robot, StandingController(robot), 10, impl="warp")  # reuse_data
     bad = dict(
         batch=1,
         duration=1.0,
@@ -186,7 +214,7 @@ def test_bad_inputs():
         push_duration=0.1,
         out=None,
         seed=0,
-        solver="jaxloco",
+        solver="newton",
         max_iter=10,
         impl="jax",
         log_every=10,

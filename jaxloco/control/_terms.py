@@ -1,15 +1,19 @@
-"""All rigid-body terms one controller tick needs, from a single MJX kinematics pass.
+"""All rigid-body terms one controller tick needs, read from one MJX forward pass.
 
 ``jaxloco.robot`` exposes each quantity as its own pure function (each one re-running the
 kinematics, and the bias terms by forward-mode differentiation). Inside the controller
-that multiplies the traced graph (and the CPU compile time) roughly tenfold, so this
-module computes, from one ``kinematics -> com_pos -> crb -> com_vel`` pass:
+that multiplies the traced graph (and the compile time), so this module reads everything
+from the ``mjx.Data`` that MJX's own position and velocity stages (``mjx.fwd_position``,
+``mjx.fwd_velocity``, or the subset :func:`prepare` runs) leave behind: ``site_xpos``,
+``site_xmat``, ``cdof``, ``cdof_dot``, ``cvel``, the composite inertias ``crb`` and
+``cinert``, the mass matrix ``M`` (with armature), ``qfrc_bias`` and ``qfrc_passive``.
+Inside the closed loop (:mod:`jaxloco.sim`) those stages are the simulator's own, so the
+controller adds no kinematics pass at all. From them it forms
 
 - world-aligned site Jacobians ``(angular; linear)`` and their bias ``Jdot v``
   (classical acceleration of the site origin at ``vdot = 0``),
 - the centroidal momentum matrix ``A`` and ``Adot v`` about the CoM,
-- and, after the QP, inverse dynamics ``M vdot + c - sum J^T f`` by MJX's RNEA on the
-  same data.
+- and, after the QP, inverse dynamics (3.3.4) ``M vdot + c - f_passive - sum J^T f``.
 
 Spatial vectors follow MJX's ``c``-frame convention: ``(angular, linear)`` at the
 whole-robot CoM ``O`` (``subtree_com`` of the root body), world axes. The biases use
@@ -36,15 +40,16 @@ class Terms(NamedTuple):
     """Per-tick rigid-body terms (world axes, ``(angular; linear)`` rows).
 
     Attributes:
-      data: the ``mjx.Data`` after kinematics, com_pos, crb and com_vel (reused by RNEA).
       com: ``(3,)`` CoM.
       site_pos: ``(n_site, 3)``; site_R: ``(n_site, 3, 3)``.
       J: ``(k, 6, nv)`` world-aligned Jacobians of the requested sites.
       Jdot_v: ``(k, 6)`` their biases.
       A: ``(6, nv)`` centroidal momentum matrix; Adot_v: ``(6,)``.
+      M: ``(nv, nv)`` mass matrix (with armature); bias: ``(nv,)`` ``c(q, v)``
+        (MuJoCo ``qfrc_bias``); passive: ``(nv,)`` ``qfrc_passive`` (joint damping).
+      qvel: ``(nv,)``.
     """
 
-    data: mjx.Data
     com: jax.Array
     site_pos: jax.Array
     site_R: jax.Array
@@ -52,6 +57,10 @@ class Terms(NamedTuple):
     Jdot_v: jax.Array
     A: jax.Array
     Adot_v: jax.Array
+    M: jax.Array
+    bias: jax.Array
+    passive: jax.Array
+    qvel: jax.Array
 
 
 def ancestor_mask(mj_model) -> np.ndarray:
@@ -65,22 +74,31 @@ def ancestor_mask(mj_model) -> np.ndarray:
     return mask
 
 
-def compute(m: mjx.Model, mj_model, q, v, sites, mask=None) -> Terms:
-    """Evaluate the tick's terms at ``(q, v)``.
-
-    Args:
-      m: the ``mjx.Model`` (JAX implementation).
-      mj_model: the matching ``mujoco.MjModel`` (static topology).
-      q, v: ``qpos (nq,)``, ``qvel (nv,)``.
-      sites: static sequence of site ids whose Jacobians are needed.
-      mask: optional precomputed :func:`ancestor_mask`.
-    """
-    mask = ancestor_mask(mj_model) if mask is None else mask
+def prepare(m: mjx.Model, q, v) -> mjx.Data:
+    """The subset of MJX's position/velocity stages :func:`from_data` reads, at ``(q, v)``:
+    ``kinematics, com_pos, crb, com_vel, passive, rne`` (no collision, no constraints)."""
     d = mjx.make_data(m).replace(qpos=q, qvel=v)
     d = mjx.kinematics(m, d)
     d = mjx.com_pos(m, d)
     d = mjx.crb(m, d)
     d = mjx.com_vel(m, d)
+    d = mjx.passive(m, d)
+    return mjx.rne(m, d)
+
+
+def from_data(m: mjx.Model, mj_model, d: mjx.Data, sites, mask=None) -> Terms:
+    """Read the tick's terms from ``d`` (after :func:`prepare`, or ``mjx.fwd_position`` and
+    ``mjx.fwd_velocity``, or ``mjx.forward``), at its ``qpos``/``qvel``.
+
+    Args:
+      m: the ``mjx.Model`` (JAX implementation).
+      mj_model: the matching ``mujoco.MjModel`` (static topology).
+      d: the data.
+      sites: static sequence of site ids whose Jacobians are needed.
+      mask: optional precomputed :func:`ancestor_mask`.
+    """
+    mask = ancestor_mask(mj_model) if mask is None else mask
+    v = d.qvel
     O = d.subtree_com[1]
     cdof, cdof_dot, cvel = d.cdof, d.cdof_dot, d.cvel
     maskj = jnp.asarray(mask, cdof.dtype)
@@ -110,7 +128,6 @@ def compute(m: mjx.Model, mj_model, q, v, sites, mask=None) -> Terms:
     )(cinert, cacc0, cvel)
     Adot_v = jnp.sum(hdot[1:], axis=0)
     return Terms(
-        data=d,
         com=O,
         site_pos=d.site_xpos,
         site_R=d.site_xmat.reshape(-1, 3, 3),
@@ -118,18 +135,27 @@ def compute(m: mjx.Model, mj_model, q, v, sites, mask=None) -> Terms:
         Jdot_v=Jdot_v,
         A=A,
         Adot_v=Adot_v,
+        M=mjx.full_m(m, d),
+        bias=d.qfrc_bias,
+        passive=d.qfrc_passive,
+        qvel=v,
     )
 
 
-def inverse_dynamics(m: mjx.Model, mj_model, terms: Terms, vdot, point_jac_lin, forces):
-    """Generalised forces ``M vdot + c - sum_i Jp_i^T f_i + damping v`` (3.3.4).
+def compute(m: mjx.Model, mj_model, q, v, sites, mask=None) -> Terms:
+    """:func:`from_data` after :func:`prepare` at ``(q, v)`` (self-contained)."""
+    return from_data(m, mj_model, prepare(m, q, v), sites, mask)
 
-    MuJoCo's passive joint damping is compensated, so applying the actuated part as
-    torques (and the forces as external forces) reproduces ``vdot`` in MuJoCo.
+
+def inverse_dynamics(terms: Terms, vdot, point_jac_lin, forces):
+    """Generalised forces ``M vdot + c - f_passive - sum_i Jp_i^T f_i`` (3.3.4).
+
+    MuJoCo's passive joint damping is compensated and ``M`` includes the armature, so
+    applying the actuated part as torques (and the forces as external forces) reproduces
+    ``vdot`` in MuJoCo.
 
     Args:
-      m, mj_model: the models.
-      terms: this tick's :class:`Terms` (its data is reused, no new kinematics).
+      terms: this tick's :class:`Terms`.
       vdot: ``(nv,)`` desired accelerations.
       point_jac_lin: ``(k, 3, nv)`` linear Jacobians of the contact points.
       forces: ``(k, 3)`` contact forces on the robot, world frame.
@@ -137,8 +163,5 @@ def inverse_dynamics(m: mjx.Model, mj_model, terms: Terms, vdot, point_jac_lin, 
     Returns:
       ``(nv,)``; the first six entries are the (ideally zero) floating-base residual.
     """
-    d = terms.data.replace(qacc=vdot)
-    tau = mjx.rne(m, d, flg_acc=True).qfrc_bias
-    tau = tau + jnp.asarray(mj_model.dof_armature, tau.dtype) * vdot
-    tau = tau + jnp.asarray(mj_model.dof_damping, tau.dtype) * terms.data.qvel
+    tau = terms.M @ vdot + terms.bias - terms.passive
     return tau - jnp.einsum("kin,ki->n", point_jac_lin, forces)

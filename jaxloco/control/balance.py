@@ -14,18 +14,25 @@ Per tick, from the measured ``qpos``/``qvel`` (perfect state estimation):
    joint accelerations (w = 10, PD to the nominal posture); regularisation
    ``C_vdot = 0.05 I``, ``C_rho = 0.001 I``.
 3. The momentum QP (3.3.3) over ``(vdot, rho)`` with four contact points per sole, four
-   extreme rays each (mu = 0.8), warm started from the previous tick.
+   extreme rays each (mu = 0.8), warm started from the previous tick; by default in its
+   condensed form (``vdot`` eliminated, a box QP in ``rho``,
+   :func:`jaxloco.control.momentum.solve_condensed`) with a small iteration cap.
 4. Joint torques by inverse dynamics (3.3.4) with the QP's contact forces, clipped to
    the effort limits.
 
 The controller is the pure function :meth:`StandingController.__call__`,
 ``(params, state, mjx_data) -> (state, ctrl)``; :class:`StandingParams` is a per-world
-pytree (gains, weights, references, contact activity), so a batch can vary it.
+pytree (gains, weights, references, contact activity), so a batch can vary it. With
+``reuse_data=True`` (default) every rigid-body term is read from ``mjx_data`` as MJX's
+position and velocity stages left it (``mjx.forward``, or the closed loop of
+:mod:`jaxloco.sim`, which runs them once per tick for both the simulator and the
+controller); ``reuse_data=False`` recomputes them from ``qpos``/``qvel``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -53,6 +60,19 @@ CORNER_SITES = (
 """Contact points: the four sole corners of each foot (thesis 3.4, Atlas reference)."""
 
 UPPER_BODY_PREFIXES = ("back_", "l_arm_", "r_arm_", "neck_")
+
+FORMULATIONS = ("condensed", "full")
+
+FAST_QP_OPTIONS = (
+    ("check_every", 5),
+    ("adaptive_rho", False),
+    ("polish", False),
+    ("scaling_iters", 0),
+    ("rho", 0.001),
+)
+"""``jaxloco.qp.solve`` options for the condensed QP: one factorisation, no polish,
+warm-started ADMM with a penalty near the ``rho`` cost curvature ``2 c_rho`` (where 26 of
+its 32 Hessian eigenvalues sit), convergence checked every 5 iterations."""
 
 
 def _ang_lin(x):
@@ -154,20 +174,41 @@ class StandingController:
 
     Attributes:
       robot: the :class:`jaxloco.robot.Robot`.
-      solver: ``"jaxloco"`` or ``"boxosqp"`` (see :func:`jaxloco.control.momentum.solve`).
-      max_iter: QP iteration cap per tick.
+      solver: ``"newton"`` (default, condensed only: projected Newton,
+        :mod:`jaxloco.control.boxqp`), ``"jaxloco"`` (:func:`jaxloco.qp.solve`) or
+        ``"boxosqp"`` (jaxopt), see :mod:`jaxloco.control.momentum`.
+      max_iter: QP iteration cap per tick (Newton steps or ADMM iterations).
       tol: QP tolerance.
-      solver_options: extra keyword arguments for the QP solver (a tuple of pairs).
+      solver_options: extra keyword arguments for the QP solver (a tuple of pairs);
+        defaults to :data:`FAST_QP_OPTIONS` for the condensed ``jaxloco`` solve.
+      formulation: ``"condensed"`` (default: box QP in ``rho``,
+        :func:`~jaxloco.control.momentum.solve_condensed`) or ``"full"`` (the QP over
+        ``(vdot, rho)``, :func:`~jaxloco.control.momentum.solve`); same minimiser.
+      reuse_data: read the rigid-body terms from the ``mjx_data`` passed in (it must hold
+        MJX's position and velocity stages at its ``qpos``/``qvel``, as after
+        ``mjx.forward`` or inside :func:`jaxloco.sim.simulate`); ``False`` recomputes them.
     """
 
     robot: rb.Robot
-    solver: str = "jaxloco"
-    max_iter: int = 200
+    solver: str = "newton"
+    max_iter: int = 8
     tol: float = 1e-4
-    solver_options: tuple = ()
+    solver_options: tuple | None = None
+    formulation: str = "condensed"
+    reuse_data: bool = True
 
     def __post_init__(self):
-        momentum._check_solver(self.solver)
+        if self.formulation not in FORMULATIONS:
+            raise ValueError(f"formulation must be one of {FORMULATIONS}; got {self.formulation!r}")
+        condensed = self.formulation == "condensed"
+        momentum._check_solver(
+            self.solver, momentum.CONDENSED_SOLVERS if condensed else momentum.SOLVERS
+        )
+        if int(self.max_iter) < 1:
+            raise ValueError(f"max_iter must be >= 1; got {self.max_iter}")
+        if self.solver_options is None:
+            fast = self.solver == "jaxloco" and self.formulation == "condensed"
+            object.__setattr__(self, "solver_options", FAST_QP_OPTIONS if fast else ())
         mj = self.robot.mj_model
         for s in (*FEET, "pelvis", *CORNER_SITES):
             self.robot.site_id(s)
@@ -190,7 +231,15 @@ class StandingController:
         object.__setattr__(self, "_mask", _terms.ancestor_mask(mj))
 
     def _config(self):
-        return (id(self.robot), self.solver, self.max_iter, self.tol, self.solver_options)
+        return (
+            id(self.robot),
+            self.solver,
+            self.max_iter,
+            self.tol,
+            self.solver_options,
+            self.formulation,
+            self.reuse_data,
+        )
 
     # Equal configurations are interchangeable (they share compiled closed loops).
     def __hash__(self):
@@ -210,12 +259,23 @@ class StandingController:
 
     def default_params(self, q=None) -> StandingParams:
         """Parameters for standing at ``q`` (default: the ``stand`` keyframe): the CoM and
-        pelvis orientation at ``q`` become the references, its upper-body angles the
-        nominal posture."""
-        q = self.robot.keyframes["stand"] if q is None else jnp.asarray(q)
-        com = rb.center_of_mass(self.robot, q)
-        _, R = rb.frame_pose(self.robot, q, "pelvis")
-        return StandingParams(com_ref=com, pelvis_R_ref=R, q_upper_ref=q[self._upper_qpos])
+        pelvis orientation at ``q`` (computed on the host by MuJoCo C) become the
+        references, its upper-body angles the nominal posture."""
+        import mujoco
+
+        q = np.asarray(self.robot.keyframes["stand"] if q is None else q, float)
+        mj = self.robot.mj_model
+        d = mujoco.MjData(mj)
+        d.qpos[:] = q
+        mujoco.mj_kinematics(mj, d)
+        mujoco.mj_comPos(mj, d)
+        dt = self.robot.model.body_mass.dtype
+        R = d.site_xmat[self.robot.site_id("pelvis")].reshape(3, 3)
+        return StandingParams(
+            com_ref=jnp.asarray(d.subtree_com[1], dt),
+            pelvis_R_ref=jnp.asarray(R, dt),
+            q_upper_ref=jnp.asarray(q[self._upper_qpos], dt),
+        )
 
     def init(self, params: StandingParams, data: mjx.Data) -> ControllerState:
         """Initial controller state (cold warm start, zero diagnostics)."""
@@ -225,9 +285,13 @@ class StandingController:
         n = nv + self.n_rho
         m = 6
         z = jnp.zeros
-        qp0 = momentum.MomentumQP(
-            z((n, n), dt), z(n, dt), z((m, n), dt), z(m, dt), z(n, dt), z(n, dt)
-        )
+        if self.formulation == "condensed":
+            warm = momentum.init_warm_start_condensed(self.n_rho, self.solver, dt)
+        else:
+            qp0 = momentum.MomentumQP(
+                z((n, n), dt), z(n, dt), z((m, n), dt), z(m, dt), z(n, dt), z(n, dt)
+            )
+            warm = momentum.init_warm_start(qp0, self.solver)
         info = TickInfo(
             com=z(3, dt),
             icp=z(2, dt),
@@ -240,10 +304,20 @@ class StandingController:
             vdot=z(nv, dt),
             saturated=jnp.bool_(False),
         )
-        return ControllerState(momentum.init_warm_start(qp0, self.solver), info)
+        return ControllerState(warm, info)
 
-    def build_qp(self, params: StandingParams, q, v):
-        """Assemble the momentum QP for state ``(q, v)``.
+    def terms(self, data: mjx.Data) -> _terms.Terms:
+        """The tick's rigid-body terms: read from ``data`` (``reuse_data``) or recomputed
+        from its ``qpos``/``qvel``."""
+        robot = self.robot
+        if self.reuse_data:
+            return _terms.from_data(robot.model, robot.mj_model, data, self._term_sites, self._mask)
+        return _terms.compute(
+            robot.model, robot.mj_model, data.qpos, data.qvel, self._term_sites, self._mask
+        )
+
+    def build_qp(self, params: StandingParams, data: mjx.Data):
+        """Assemble the momentum QP (3.3.3) for the state in ``data``.
 
         Returns:
           ``(qp, aux)`` with the :class:`~jaxloco.control.momentum.MomentumQP` and a dict of
@@ -251,8 +325,9 @@ class StandingController:
         """
         robot = self.robot
         nv = robot.nv
+        q, v = data.qpos, data.qvel
         dt = v.dtype
-        T = _terms.compute(robot.model, robot.mj_model, q, v, self._term_sites, self._mask)
+        T = self.terms(data)
         J_l, J_r, J_p = T.J[0], T.J[1], T.J[2]
         b_l, b_r, b_p = T.Jdot_v[0], T.Jdot_v[1], T.Jdot_v[2]
         A, Adot_v = T.A, T.Adot_v
@@ -361,7 +436,8 @@ class StandingController:
         Args:
           params: :class:`StandingParams` of this world.
           state: :class:`ControllerState` from :meth:`init` or the previous tick.
-          data: the world's ``mjx.Data`` (only ``qpos`` and ``qvel`` are read).
+          data: the world's ``mjx.Data``: with ``reuse_data`` after MJX's position and
+            velocity stages (``mjx.forward``), else only ``qpos`` and ``qvel`` are read.
 
         Returns:
           ``(state, ctrl)`` with ``ctrl`` the ``(nu,)`` actuator torques, N m.
@@ -377,9 +453,11 @@ class StandingController:
           output before clipping, floating-base residual first) and ``x`` (QP solution).
         """
         robot = self.robot
-        q, v = data.qpos, data.qvel
-        qp, aux = self.build_qp(params, q, v)
-        x, warm, qinfo = momentum.solve(
+        qp, aux = self.build_qp(params, data)
+        solve = momentum.solve
+        if self.formulation == "condensed":
+            solve = functools.partial(momentum.solve_condensed, nv=robot.nv)
+        x, warm, qinfo = solve(
             qp,
             state.warm,
             solver=self.solver,
@@ -390,9 +468,7 @@ class StandingController:
         vdot, rho = momentum.split(x, robot.nv)
         rho = jnp.clip(rho, 0.0, qp.ub[robot.nv :])
         forces = ct.contact_forces(aux["basis"], rho.reshape(len(CORNER_SITES), ct.N_RAYS))
-        tau_full = _terms.inverse_dynamics(
-            robot.model, robot.mj_model, aux["terms"], vdot, aux["point_jac"], forces
-        )
+        tau_full = _terms.inverse_dynamics(aux["terms"], vdot, aux["point_jac"], forces)
         tau = tau_full[self._actuator_dof]
         ctrl = jnp.clip(tau, self._ctrl_lo, self._ctrl_hi)
         ctrl = jnp.where(jnp.all(jnp.isfinite(ctrl)), ctrl, 0.0)

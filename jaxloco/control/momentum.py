@@ -13,6 +13,16 @@ assembled here as ``1/2 x^T P x + q^T x`` s.t. ``E x = f``, ``lb <= x <= ub``
 (:class:`MomentumQP`) and solved with :func:`jaxloco.qp.solve` (default) or jaxopt's
 ``BoxOSQP`` (``solver="boxosqp"``, for comparison), warm started from the previous tick.
 
+Condensed form (:func:`condense`, :func:`solve_condensed`): ``vdot`` is unbounded and enters
+only the quadratic task costs and the equalities, so for fixed ``rho`` its optimum is the
+solution of an equality-constrained least-squares problem, affine in ``rho``:
+``vdot(rho) = vdot0 + K rho``. Substituting it leaves a box QP in the 32 multipliers alone,
+``min 1/2 rho^T H rho + g^T rho``, ``0 <= rho <= rho_max``, with the same minimiser as the
+full QP. Every iterate is then physically consistent: after clipping ``rho`` to its box,
+``vdot(rho)`` satisfies the centroidal dynamics to rounding and the forces lie in the
+friction cones, whatever the iteration count, so a fixed small number of warm-started
+iterations per tick degrades only optimality, never feasibility.
+
 Wrenches and momenta are ``(angular, linear)`` (thesis 2.3).
 """
 
@@ -23,10 +33,16 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg as jsl
 
 from jaxloco.control.tasks import MotionTask, soft_cost
 
 SOLVERS = ("jaxloco", "boxosqp")
+"""Solvers of the full QP (:func:`solve`)."""
+
+CONDENSED_SOLVERS = ("newton", "jaxloco", "boxosqp")
+"""Solvers of the condensed QP (:func:`solve_condensed`): ``"newton"`` is the projected
+Newton method of :mod:`jaxloco.control.boxqp`."""
 
 # QP status codes shared by both back ends (same values as jaxloco.qp).
 SOLVED, MAX_ITER, OTHER = 1, 2, 5
@@ -128,11 +144,11 @@ def assemble(
 
 
 def _centroidal_residual(qp: MomentumQP, x):
-    return jnp.max(jnp.abs(qp.E[:6] @ x - qp.f[:6]))
+    return jnp.max(jnp.abs(qp.E[:6] @ x - qp.f[:6]), initial=0.0)
 
 
 def _primal_residual(qp: MomentumQP, x):
-    eq = jnp.max(jnp.abs(qp.E @ x - qp.f))
+    eq = jnp.max(jnp.abs(qp.E @ x - qp.f), initial=0.0)
     bnd = jnp.max(jnp.maximum(qp.lb - x, 0.0) + jnp.maximum(x - qp.ub, 0.0))
     return jnp.maximum(eq, bnd)
 
@@ -168,9 +184,9 @@ def init_warm_start(qp: MomentumQP, solver: str = "jaxloco", rho: float = 0.1):
     )
 
 
-def _check_solver(solver: str) -> None:
-    if solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {SOLVERS}; got {solver!r}")
+def _check_solver(solver: str, allowed=SOLVERS) -> None:
+    if solver not in allowed:
+        raise ValueError(f"solver must be one of {allowed}; got {solver!r}")
 
 
 def solve(
@@ -242,6 +258,139 @@ def solve(
         centroidal_residual=_centroidal_residual(qp, x),
     )
     return x, res.params, info
+
+
+class CondensedQP(NamedTuple):
+    """The momentum QP with ``vdot`` eliminated (see the module docstring).
+
+    ``min 1/2 rho^T H rho + g^T rho`` s.t. ``lb <= rho <= ub``; then
+    ``vdot = vdot0 + K rho``.
+
+    Attributes:
+      H: ``(n_rho, n_rho)``, ``= W^T W + diag(e)``; g: ``(n_rho,)``; lb, ub: ``(n_rho,)``;
+      K: ``(nv, n_rho)``; vdot0: ``(nv,)``;
+      W: ``(m, n_rho)`` whitened equality map ``L_S^-1 E_rho``; e: ``(n_rho,)`` the diagonal
+      of the ``rho`` cost block.
+    """
+
+    H: jax.Array
+    g: jax.Array
+    lb: jax.Array
+    ub: jax.Array
+    K: jax.Array
+    vdot0: jax.Array
+    W: jax.Array
+    e: jax.Array
+
+
+def _jacobi(M):
+    d = jnp.diagonal(M)
+    return jax.lax.rsqrt(jnp.where(d > 0, d, 1.0))
+
+
+def condense(qp: MomentumQP, nv: int) -> CondensedQP:
+    """Eliminate ``vdot`` from a momentum QP (3.3.3) whose cost does not couple ``vdot`` and
+    ``rho`` and has a diagonal ``rho`` block (as :func:`assemble` builds it), and whose
+    ``vdot`` is unbounded.
+
+    With ``P_v, q_v`` the ``vdot`` block of the cost, ``E_v vdot + E_rho rho = f`` the
+    equalities (centroidal dynamics (3.1), hard tasks) and ``S = E_v P_v^-1 E_v^T``:
+    ``vdot(rho) = P_v^-1 (E_v^T S^-1 (f + E_v u - E_rho rho)) - u`` with ``u = P_v^-1 q_v``,
+    and the reduced cost has ``H = E_rho^T S^-1 E_rho + P_rho``,
+    ``g = q_rho - E_rho^T S^-1 (f + E_v u)``. Two Cholesky factorisations (``nv`` and the
+    number of equalities, after Jacobi scaling); ``E_v`` must have full row rank.
+
+    Args:
+      qp: the full QP.
+      nv: number of joint accelerations (static).
+
+    Returns:
+      The :class:`CondensedQP`.
+    """
+    P, q, E, f = qp.P, qp.q, qp.E, qp.f
+    Pv, Pr, qv, qr = P[:nv, :nv], P[nv:, nv:], q[:nv], q[nv:]
+    Dv = _jacobi(Pv)
+    Ev = E[:, :nv] * Dv[None, :]
+    Er = E[:, nv:]
+    L = jnp.linalg.cholesky(Dv[:, None] * Pv * Dv[None, :])
+    Y = jsl.solve_triangular(L, Ev.T, lower=True)  # (nv, m)
+    u = jsl.cho_solve((L, True), Dv * qv)
+    S = Y.T @ Y
+    Ds = _jacobi(S)
+    Ls = jnp.linalg.cholesky(Ds[:, None] * S * Ds[None, :])
+    W = jsl.solve_triangular(Ls, Ds[:, None] * Er, lower=True)  # (m, n_rho)
+    r = jsl.solve_triangular(Ls, Ds * (f + Ev @ u), lower=True)
+    Z = jsl.solve_triangular(Ls, Ds[:, None] * Y.T, lower=True)  # (m, nv)
+    G = jsl.solve_triangular(L.T, Z.T, lower=False)  # (nv, m)
+    e = jnp.diagonal(Pr)
+    H = W.T @ W + jnp.diag(e)
+    g = qr - W.T @ r
+    K = -Dv[:, None] * (G @ W)
+    vdot0 = Dv * (G @ r - u)
+    return CondensedQP(H, g, qp.lb[nv:], qp.ub[nv:], K, vdot0, W, e)
+
+
+def init_warm_start_condensed(n_rho: int, solver: str = "jaxloco", dtype=jnp.float32, rho=0.1):
+    """:func:`init_warm_start` for the condensed QP (``n_rho`` variables, no equalities)."""
+    _check_solver(solver, CONDENSED_SOLVERS)
+    z = jnp.zeros
+    if solver == "newton":
+        return z(n_rho, dtype)
+    qp0 = MomentumQP(
+        z((n_rho, n_rho), dtype),
+        z(n_rho, dtype),
+        z((0, n_rho), dtype),
+        z(0, dtype),
+        z(n_rho, dtype),
+        z(n_rho, dtype),
+    )
+    return init_warm_start(qp0, solver, rho)
+
+
+def solve_condensed(
+    qp: MomentumQP,
+    warm,
+    nv: int,
+    *,
+    solver: str = "newton",
+    max_iter: int = 4,
+    tol: float = 1e-4,
+    **options,
+) -> tuple[jax.Array, Any, QPInfo]:
+    """Solve a momentum QP through its condensed form (:func:`condense`).
+
+    The box QP in ``rho`` goes to the projected Newton method of
+    :mod:`jaxloco.control.boxqp` (``"newton"``, default) or to the solvers of :func:`solve`
+    (``jaxloco.qp`` or jaxopt ``BoxOSQP``), warm started; its answer is clipped to the box
+    and mapped back to ``vdot``. The returned :class:`QPInfo` residuals are those of the
+    full QP.
+
+    Args:
+      qp: the full QP (from :func:`assemble`, no cost coupling of ``vdot`` and ``rho``).
+      warm: the previous tick's solver state (:func:`init_warm_start_condensed`).
+      nv: number of joint accelerations (static).
+      solver, max_iter, tol, **options: as in :func:`solve`.
+
+    Returns:
+      ``(x, warm, info)`` with ``x = (vdot, rho)`` of the full QP.
+    """
+    _check_solver(solver, CONDENSED_SOLVERS)
+    c = condense(qp, nv)
+    if solver == "newton":
+        from jaxloco.control import boxqp
+
+        res = boxqp.solve(c.W, c.e, c.g, c.lb, c.ub, warm, max_iter=max_iter, tol=tol, **options)
+        rho, warm = res.x, res.x
+        info = QPInfo(res.status, res.status == SOLVED, res.iterations, res.residual, res.residual)
+    else:
+        box = MomentumQP(c.H, c.g, jnp.zeros((0, c.g.shape[-1]), c.g.dtype), c.g[:0], c.lb, c.ub)
+        rho, warm, info = solve(box, warm, solver=solver, max_iter=max_iter, tol=tol, **options)
+    rho = jnp.clip(rho, c.lb, c.ub)
+    x = jnp.concatenate([c.vdot0 + c.K @ rho, rho])
+    info = info._replace(
+        primal_residual=_primal_residual(qp, x), centroidal_residual=_centroidal_residual(qp, x)
+    )
+    return x, warm, info
 
 
 def split(x, nv: int) -> tuple[jax.Array, jax.Array]:

@@ -12,7 +12,7 @@ import sys
 import numpy as np
 
 
-def render_gif(qpos: np.ndarray, path: str, fps: float, width: int = 480, height: int = 360):
+def render_gif(qpos: np.ndarray, path: str, fps: float, width: int = 360, height: int = 270):
     """Render frames of the ``atlas`` model at each ``qpos`` row and write a GIF."""
     import mujoco
     from PIL import Image

@@ -79,11 +79,30 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--push-duration", type=float, default=0.1, help="push duration D, s")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--solver", choices=("jaxloco", "boxosqp"), default="jaxloco")
-    parser.add_argument("--max-iter", type=int, default=100, help="QP iterations per tick")
+    parser.add_argument(
+        "--solver",
+        choices=("newton", "jaxloco", "boxosqp"),
+        default="newton",
+        help="QP solver (newton: projected Newton on the condensed QP, condensed only)",
+    )
+    parser.add_argument(
+        "--formulation",
+        choices=("condensed", "full"),
+        default="condensed",
+        help="QP over rho only (vdot eliminated) or over (vdot, rho)",
+    )
+    parser.add_argument(
+        "--max-iter",
+        type=int,
+        default=None,
+        help="QP iterations per tick (default: 8 Newton steps)",
+    )
     parser.add_argument("--impl", choices=sim.IMPLS, default="jax", help="MJX implementation")
     parser.add_argument("--log-every", type=int, default=10, help="log decimation (ticks)")
     parser.add_argument("--no-render", action="store_true", help="skip the GIF")
+    parser.add_argument(
+        "--render-seconds", type=float, default=2.5, help="length of the GIF (from t = 0), s"
+    )
     parser.set_defaults(func=run)
 
 
@@ -136,6 +155,7 @@ def summarize(robot, ctl, result, force, t0, duration, steps, wall_s, compile_s,
         "duration_s": steps * float(robot.mj_model.opt.timestep),
         "steps": steps,
         "solver": ctl.solver,
+        "formulation": ctl.formulation,
         "qp_max_iter": ctl.max_iter,
         "impl": args.impl,
         "push_force_max_N": args.push_force,
@@ -284,12 +304,18 @@ def run(args) -> int:
         raise ValueError(f"--duration must be > 0; got {args.duration}")
     if args.push_force < 0 or args.push_duration < 0:
         raise ValueError("--push-force and --push-duration must be >= 0")
-    if args.log_every < 1 or args.max_iter < 1:
+    max_iter = getattr(args, "max_iter", None)
+    formulation = getattr(args, "formulation", "condensed")
+    if max_iter is None:
+        max_iter = 8 if args.solver == "newton" else 100
+    if args.log_every < 1 or max_iter < 1:
         raise ValueError("--log-every and --max-iter must be >= 1")
+    if args.solver == "newton" and formulation != "condensed":
+        raise ValueError("--solver newton needs --formulation condensed")
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     robot = rb.load("atlas")
-    ctl = StandingController(robot, solver=args.solver, max_iter=args.max_iter)
+    ctl = StandingController(robot, solver=args.solver, max_iter=max_iter, formulation=formulation)
     dt = float(robot.mj_model.opt.timestep)
     steps = int(np.ceil(args.duration / dt / args.log_every)) * args.log_every
     model = sim.sim_model(robot, args.impl)
@@ -316,9 +342,9 @@ def run(args) -> int:
         stood = ~np.asarray(summary["worlds"]["fell"])
         world = int(np.argmax(np.where(stood, imp, -1.0)))
         summary["render_world"] = world
-        summary["render"] = render(
-            out_dir, np.asarray(result.log.qpos[world]), fps=1.0 / (dt * args.log_every)
-        )
+        fps = 1.0 / (dt * args.log_every)
+        n = max(1, int(round(getattr(args, "render_seconds", 2.5) * fps)))
+        summary["render"] = render(out_dir, np.asarray(result.log.qpos[world, :n]), fps=fps)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     keys = ("fall_rate", "max_com_error_m", "qp_nonconverged", "controlled_steps_per_s", "render")
     print(json.dumps({k: summary[k] for k in keys}))
