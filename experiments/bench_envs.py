@@ -9,7 +9,10 @@ batch sizes 1 ... 65536 (powers of 4; Atlas: a few sizes, see ``--atlas-batches`
 Gymnasium vector: :class:`jaxloco.envs.GymVectorEnv` ``step`` calls from Python (one jitted
 call per step, host transfer of obs/reward/flags included), if Gymnasium is installed.
 Times exclude compilation (one warm-up call). Works unchanged on CPU and GPU (more steps
-and Atlas batch sizes on GPU). Writes the JSON and ``<out>.png``.
+and Atlas batch sizes on GPU). ``--budget-s`` bounds the wall clock: a measurement starts
+only if its estimated cost (the previous one's, compilation included) still fits, skipped
+ones are listed in the JSON. The JSON is rewritten after every measurement; the PNG at the
+end.
 """
 
 from __future__ import annotations
@@ -68,6 +71,12 @@ def _gym_vector_rate(name: str, batch: int, n_steps: int, overrides: dict) -> fl
     return batch * n_steps / (time.perf_counter() - t0)
 
 
+def _write(out: Path, doc: dict) -> None:
+    tmp = out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(doc, indent=2))
+    tmp.replace(out)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="experiments/results/bench_envs.json")
@@ -79,46 +88,33 @@ def main(argv=None) -> int:
         default=None,
         help="comma-separated Atlas batch sizes (each compiles MJX anew; default by backend)",
     )
+    p.add_argument(
+        "--budget-s",
+        type=float,
+        default=170.0,
+        help="wall-clock budget: a measurement starts only if its estimated cost fits",
+    )
     args = p.parse_args(argv)
+    if args.budget_s <= 0:
+        raise ValueError(f"--budget-s must be > 0; got {args.budget_s}")
 
+    t_start = time.perf_counter()
     gpu = jax.default_backend() == "gpu"
     max_batch = args.max_batch or (4096 if args.quick else 65536)
     if args.atlas_batches:
         atlas_batches = [int(b) for b in args.atlas_batches.split(",")]
     elif gpu:
-        atlas_batches = [64] if args.quick else [1, 64, 1024, 4096]
+        atlas_batches = [64] if args.quick else [1, 256, 4096]
     else:
         atlas_batches = [1] if args.quick else [4]
     names = [n for n in args.envs.split(",") if n]
-    results = {}
-    for name in names:
-        overrides = {}
-        env = jenvs.make(name, **overrides)
-        if name == "AtlasBalance":
-            batches = atlas_batches
-        else:
-            batches = [b for b in (4**k for k in range(9)) if b <= max_batch]
-        if name == "AtlasBalance":
-            n_steps = 10 if gpu else 2
-        else:
-            n_steps = 100 if (gpu or not args.quick) else 20
-        rows = []
-        for b in batches:
-            rate, compile_s = _functional_rate(env, b, n_steps)
-            rows.append({"batch": b, "steps_per_s": rate, "compile_s": compile_s})
-            print(f"{name:16s} functional batch {b:6d}: {rate:12.0f} steps/s", flush=True)
-        gym_rows = []
-        # The Gymnasium vector env compiles its own (vmapped step + reset) function per batch
-        # size: skipped for Atlas, where each MJX compile costs minutes on CPU.
-        gym_batches = [] if name == "AtlasBalance" else [b for b in batches if b <= 4096]
-        for b in gym_batches[:: 2 if len(gym_batches) > 3 else 1]:
-            rate = _gym_vector_rate(name, b, max(n_steps // 2, 2), overrides)
-            if rate is None:
-                break
-            gym_rows.append({"batch": b, "steps_per_s": rate})
-            print(f"{name:16s} gym vector batch {b:6d}: {rate:12.0f} steps/s", flush=True)
-        results[name] = {"n_steps": n_steps, "functional": rows, "gym_vector": gym_rows}
-
+    unknown = sorted(set(names) - set(jenvs.ENV_NAMES))
+    if unknown:
+        raise ValueError(f"unknown env(s) {unknown}; choose from {list(jenvs.ENV_NAMES)}")
+    # Cheap reduced-model envs first, Atlas (minutes of MJX compilation on CPU) last.
+    names.sort(key=lambda n: n == "AtlasBalance")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
     doc = {
         "benchmark": "bench_envs",
         "backend": jax.default_backend(),
@@ -128,13 +124,68 @@ def main(argv=None) -> int:
         "jax": jax.__version__,
         "quick": args.quick,
         "dtype": str(jnp.zeros(()).dtype),
-        "results": results,
+        "budget_s": args.budget_s,
+        "complete": False,
+        "skipped": [],
+        "results": {},
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(doc, indent=2))
+    # Rough costs (s) of one measurement before any was made (compilation dominates).
+    guess = {"AtlasBalance": 60.0 if gpu else 150.0}
+
+    def fits(name: str, what: str, cost: float) -> bool:
+        elapsed = time.perf_counter() - t_start
+        if elapsed + cost <= args.budget_s:
+            return True
+        doc["skipped"].append(f"{name} {what} (elapsed {elapsed:.0f} s + ~{cost:.0f} s)")
+        print(f"{name:16s} {what}: skipped, budget {args.budget_s:.0f} s", flush=True)
+        return False
+
+    for name in names:
+        env = jenvs.make(name)
+        atlas = name == "AtlasBalance"
+        batches = (
+            sorted(atlas_batches, reverse=True)
+            if atlas
+            else [b for b in (4**k for k in range(9)) if b <= max_batch]
+        )
+        n_steps = (10 if gpu else 2) if atlas else (100 if (gpu or not args.quick) else 20)
+        result = {"n_steps": n_steps, "functional": [], "gym_vector": []}
+        doc["results"][name] = result
+        cost = guess.get(name, 5.0)
+        for b in batches:
+            if not fits(name, f"functional batch {b}", cost):
+                continue
+            t0 = time.perf_counter()
+            rate, compile_s = _functional_rate(env, b, n_steps)
+            cost = time.perf_counter() - t0
+            result["functional"].append({"batch": b, "steps_per_s": rate, "compile_s": compile_s})
+            _write(out, doc)
+            print(f"{name:16s} functional batch {b:6d}: {rate:12.0f} steps/s", flush=True)
+        # The Gymnasium vector env compiles its own (vmapped step + reset) function per batch
+        # size; for Atlas only one batch size, on GPU.
+        if atlas:
+            gym_batches = [max(atlas_batches)] if gpu else []
+        else:
+            small = [b for b in batches if b <= 4096]
+            gym_batches = small[:: 2 if len(small) > 3 else 1]
+        for b in gym_batches:
+            if not fits(name, f"gym vector batch {b}", cost):
+                continue
+            t0 = time.perf_counter()
+            rate = _gym_vector_rate(name, b, max(n_steps // 2, 2), {})
+            cost = time.perf_counter() - t0
+            if rate is None:
+                doc["skipped"].append(f"{name} gym vector (gymnasium not installed)")
+                break
+            result["gym_vector"].append({"batch": b, "steps_per_s": rate})
+            _write(out, doc)
+            print(f"{name:16s} gym vector batch {b:6d}: {rate:12.0f} steps/s", flush=True)
+
+    doc["complete"] = not doc["skipped"]
+    doc["wall_s"] = time.perf_counter() - t_start
+    _write(out, doc)
     _plot(out.with_suffix(".png"), doc)
-    print(f"wrote {out}")
+    print(f"wrote {out} ({doc['wall_s']:.0f} s)")
     return 0
 
 
@@ -146,8 +197,11 @@ def _plot(path, doc):
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for name, r in doc["results"].items():
-        b = [row["batch"] for row in r["functional"]]
-        ax.loglog(b, [row["steps_per_s"] for row in r["functional"]], "o-", label=f"{name}")
+        rows = sorted(r["functional"], key=lambda row: row["batch"])
+        b = [row["batch"] for row in rows]
+        ax.loglog(b, [row["steps_per_s"] for row in rows], "o-", label=f"{name}")
+        if not r["functional"]:
+            continue
         if r["gym_vector"]:
             b = [row["batch"] for row in r["gym_vector"]]
             s = [row["steps_per_s"] for row in r["gym_vector"]]

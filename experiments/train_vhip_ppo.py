@@ -10,21 +10,35 @@ tolerance (5 cm / 20 cm/s).
 
 The policy is trained on :class:`PolicyEnv`, the env seen through training-only choices
 (:class:`TrainingTask`; the env's dynamics, termination and ``metrics`` are unchanged):
-mirror-folded, scaled observation features (ICP offset, smoothed ``a = cd_x / c_x`` and
-``b`` of (4.21), ...), a dense bounded reward (alive bonus + a coarse ICP/height kernel + a
-fine kernel at the fixed point + a bonus per balanced step), training episodes that start
-inside the capturable set (rejection sampling from the env's sampler) or, 30 % of them, near
-the fixed point, and that end as soon as the state leaves (4.5) & (4.7) (Lemma 1: then no
-``u >= 0`` can balance it). Evaluation uses the plain env and its default sampler; the
-learned policy is a function of the state only (it never sees the clipped controller).
+mirror-folded, scaled observation features (ICP offset, ``a = cd_x / c_x`` and ``b`` of
+(4.21), tanh-magnified near-goal errors), a dense bounded reward (alive bonus + a coarse
+ICP/height kernel + a fine kernel at the fixed point + a bonus per balanced step - effort),
+training episodes that start inside the capturable set (rejection sampling from the env's
+sampler) or, 30 % of them, near the fixed point, and that end as soon as the state leaves
+(4.5) & (4.7) (Lemma 1: then no ``u >= 0`` can balance it). Evaluation uses the plain env
+and its default sampler; the learned policy is a function of the state only (it never sees
+the clipped controller).
+
+Protocol: every seed of ``--seeds`` trains with the same configuration; after each of the
+``num_evals`` evaluations the deterministic policy is rolled out from a fixed *validation*
+set (key 20000, 1024 states) -- the learning curve -- and the parameters with the best
+validation success (strict, then loose) are kept. Both the final and the best-on-validation
+parameters are then scored on a disjoint fixed *test* set (key 10000, 4096 states), the
+same for every seed and for the clipped controller; the JSON reports per seed and
+mean / std / min / max over the seeds. ``--budget-s`` bounds the training wall clock
+(default 480 s on GPU, split over the seeds).
 
 Usage::
 
     .venv/bin/python experiments/train_vhip_ppo.py --out experiments/results/train_vhip_ppo.json
     .venv/bin/python experiments/train_vhip_ppo.py --quick    # a ~1 minute smoke run
+    # GPU (bigger batch, 30 M steps per seed):
+    .venv/bin/python experiments/train_vhip_ppo.py --seeds 0 1 2 \\
+        --out experiments/results/train_vhip_ppo_gpu.json
 
-Writes the JSON, ``<out>.png`` (learning curve + success maps on the thesis's Fig. 4-6
-slice ``c_z0 = z_f``, ``cd_z0 = 0``) and ``<out>_params.pkl`` (policy parameters).
+Writes the JSON (after every seed), ``<out>.png`` (validation learning curves of every seed,
+strict and loose, and success maps of seed 0 on the thesis's Fig. 4-6 slice
+``c_z0 = z_f``, ``cd_z0 = 0``) and ``<out>_params.pkl`` (final and best parameters per seed).
 """
 
 from __future__ import annotations
@@ -58,11 +72,22 @@ class TrainingTask:
     Attributes:
       features: observe mirror-folded, scaled features (see :meth:`PolicyEnv.features`)
         instead of the env's raw ``(c_x, c_z, cd_x, cd_z, z_f)``.
+      fine_features: also observe ``tanh`` of the near-goal errors ``|c_x|``, the ICP
+        offset, ``cd_x``, ``c_z - z_f`` and ``cd_z`` divided by ``fine_feature_scale``
+        (centimetres, cm/s): the strict success test resolves 1 cm / 5 cm/s, which the
+        normalised coarse features (scale ~ 0.2 m) squeeze into a few hundredths.
+      a_eps: smoothing length of the ``a = cd_x / c_x`` feature, ``cd_x c_x / (c_x^2 + eps^2)``
+        [m]. ``a`` obeys ``da/dt = u - a^2`` whatever ``c_x`` is, so it is the variable the
+        policy must stabilise on the final approach, where ``|c_x|`` is millimetres; a
+        smoothing length of 5 mm (the first version) erased it exactly there and the
+        policies drifted off the fixed point in the last second.
       log_u_scale: ``k`` of the action map ``u = (g / c_z) exp(k a)`` (positive by
         construction, ``a = 0`` holds the current height); ``0`` keeps the env's own map.
       alive_bonus: reward per step before termination.
       sigma_icp: scale of the ICP offset ``c_x + cd_x sqrt(c_z / g)`` in the coarse kernel [m].
-      sigma_height: scale of ``c_z - z_f`` in the coarse kernel [m].
+      sigma_height: scale of ``c_z - z_f`` in the coarse kernel [m]. At 0.15 m one seed in
+        five learnt to balance horizontally while climbing (no height gradient a metre
+        out); 0.5 m keeps a gradient there (docs/envs.md).
       sigma_cd_z: scale of ``cd_z`` in the coarse kernel [m/s].
       fine_scale: per-coordinate scales of the fine kernel ``exp(-|(x - x_eq) / s|^2)``.
       balanced_bonus: reward per step while ``metrics["balanced"]`` (the success test).
@@ -76,15 +101,24 @@ class TrainingTask:
       roa_termination: end a *training* episode (with ``fall_penalty``) as soon as the state
         leaves the region (4.5) & (4.7): by Lemma 1 no input ``u >= 0`` can balance it any
         more, so the failure is signalled when it is caused, not a second later. States
-        within 5 mm / 2 cm/s of ``c_x = cd_x = 0`` count as inside (the label is singular
-        there). Evaluation episodes never use it.
+        within ``viable_box`` (``|c_x|`` [m], ``|cd_x|`` [m/s]) of ``c_x = cd_x = 0`` count
+        as inside (the label is singular there). Evaluation episodes never use it.
+      viable_box: that margin. It lies inside the strict success box, so a policy that
+        stalls a millimetre short of the foot (``a -> 0``) and falls away slowly is not
+        terminated (the main failure left); the clipped controller's successful episodes
+        never leave (4.5) & (4.7) even without a margin (float32), but a tight margin
+        (0.2 mm / 1 mm/s) made PPO avoid the fixed point altogether (8 M steps: 0.6 %
+        strict, 93 % alive; docs/envs.md).
     """
 
     features: bool = True
+    fine_features: bool = True
+    fine_feature_scale: tuple[float, float, float, float, float] = (0.01, 0.01, 0.05, 0.01, 0.05)
+    a_eps: float = 1e-5
     log_u_scale: float = 0.0
     alive_bonus: float = 1.0
     sigma_icp: float = 0.15
-    sigma_height: float = 0.15
+    sigma_height: float = 0.5
     sigma_cd_z: float = 0.5
     fine_scale: tuple[float, float, float, float] = (0.02, 0.02, 0.1, 0.1)
     balanced_bonus: float = 1.0
@@ -95,10 +129,10 @@ class TrainingTask:
     near_goal_fraction: float = 0.3
     near_goal_abs_c_x: float = 0.1
     roa_termination: bool = True
+    viable_box: tuple[float, float] = (5e-3, 2e-2)
 
 
-A_CLIP = 15.0  # |a| bound of the smoothed a = cd_x / c_x feature [1/s]
-A_EPS = 0.005  # [m]: a ~ cd_x c_x / (c_x^2 + eps^2)
+A_CLIP = 15.0  # |a| bound of the a = cd_x / c_x feature [1/s]
 
 
 class PolicyEnv(Env):
@@ -117,7 +151,9 @@ class PolicyEnv(Env):
 
     @property
     def observation_size(self) -> int:
-        return 7 if self.task.features else self.base.observation_size
+        if not self.task.features:
+            return self.base.observation_size
+        return 12 if self.task.fine_features else 7
 
     @property
     def action_size(self) -> int:
@@ -126,24 +162,28 @@ class PolicyEnv(Env):
     def features(self, x: jax.Array) -> jax.Array:
         """Mirror-folded (``c_x -> |c_x|``), scaled features of ``x``: ``c_x``, ``cd_x``,
         ``c_z - z_f``, ``cd_z``, the ICP offset, and a smoothed, clipped ``a = cd_x / c_x`` and
-        ``b = cd_z - a c_z`` (the variables of (4.21))."""
+        ``b = cd_z - a c_z`` (the variables of (4.21)); with ``fine_features`` also the
+        ``tanh``-magnified near-goal errors (see :class:`TrainingTask`)."""
         c = self.config
         c_x, c_z, cd_x, cd_z = x[0], x[1], x[2], x[3]
         side = jnp.where(c_x < 0, -1.0, 1.0)
         icp = c_x + cd_x * jnp.sqrt(jnp.maximum(c_z, 0.05) / c.g)
-        a = jnp.clip(cd_x * c_x / (c_x**2 + A_EPS**2), -A_CLIP, A_CLIP)
+        a = jnp.clip(cd_x * c_x / (c_x**2 + self.task.a_eps**2), -A_CLIP, A_CLIP)
         b = cd_z - a * c_z
-        return jnp.stack(
-            [
-                side * c_x / 0.2,
-                side * cd_x / 1.0,
-                (c_z - c.z_f) / 0.1,
-                cd_z / 0.5,
-                side * icp / 0.1,
-                a / 5.0,
-                b / 5.0,
-            ]
-        )
+        coarse = [
+            side * c_x / 0.2,
+            side * cd_x / 1.0,
+            (c_z - c.z_f) / 0.1,
+            cd_z / 0.5,
+            side * icp / 0.1,
+            a / 5.0,
+            b / 5.0,
+        ]
+        if self.task.fine_features:
+            errors = jnp.stack([side * c_x, side * icp, side * cd_x, c_z - c.z_f, cd_z])
+            fine = jnp.tanh(errors / jnp.asarray(self.task.fine_feature_scale, x.dtype))
+            return jnp.concatenate([jnp.stack(coarse), fine])
+        return jnp.stack(coarse)
 
     def _obs(self, state: State) -> jax.Array:
         x = state.pipeline_state
@@ -211,10 +251,10 @@ class PolicyEnv(Env):
         return t.alive_bonus + coarse + fine + t.balanced_bonus * balanced - effort
 
     def viable(self, x: jax.Array) -> jax.Array:
-        """``x`` inside (4.5) & (4.7), or at ``c_x ~ cd_x ~ 0`` (see ``roa_termination``)."""
-        c = self.config
+        """``x`` inside (4.5) & (4.7), or within ``viable_box`` of ``c_x = cd_x = 0``."""
+        c, (box_x, box_v) = self.config, self.task.viable_box
         inside = vhip.in_region_of_attraction(x, c.z_f, c.g, clipped=True)
-        return inside | ((jnp.abs(x[0]) < 0.005) & (jnp.abs(x[2]) < 0.02))
+        return inside | ((jnp.abs(x[0]) < box_x) & (jnp.abs(x[2]) < box_v))
 
     def step(self, state: State, action: jax.Array) -> State:
         x = state.pipeline_state
@@ -229,24 +269,69 @@ class PolicyEnv(Env):
         return s.replace(obs=self._obs(s), reward=r.astype(s.reward.dtype))
 
 
-def _ppo_kwargs(args) -> dict:
-    return dict(
+class AnnealedLR(float):
+    """A learning rate that Brax PPO treats as a float and optax as a schedule.
+
+    brax 0.14.2's ``ppo.train`` hands ``learning_rate`` to ``optax.adam`` (which accepts a
+    schedule, a callable of the update count) but also logs ``jnp.array(learning_rate)``
+    (which needs a number); this float (the initial rate, what Brax logs) is callable:
+    a linear decay from ``lr0`` to ``lr1`` over ``n_updates`` gradient updates.
+    """
+
+    def __new__(cls, lr0: float, lr1: float, n_updates: int):
+        obj = super().__new__(cls, lr0)
+        obj.lr1, obj.n_updates = float(lr1), max(int(n_updates), 1)
+        return obj
+
+    def __call__(self, count):
+        frac = jnp.minimum(count / self.n_updates, 1.0)
+        return float(self) + (self.lr1 - float(self)) * frac
+
+    def __reduce__(self):
+        return (AnnealedLR, (float(self), self.lr1, self.n_updates))
+
+
+def n_gradient_updates(args) -> int:
+    """Gradient updates of a full Brax PPO run (its own epoch arithmetic)."""
+    steps_per_training_step = args.batch_size * args.unroll_length * args.num_minibatches
+    n_epochs = max(args.num_evals - 1, 1)
+    per_epoch = -(-args.timesteps // (n_epochs * steps_per_training_step))
+    return n_epochs * per_epoch * args.updates_per_batch * args.num_minibatches
+
+
+def _ppo_kwargs(args, seed: int) -> dict:
+    learning_rate = args.learning_rate
+    if args.lr_schedule == "linear":
+        lr1 = args.learning_rate * args.final_lr_fraction
+        learning_rate = AnnealedLR(args.learning_rate, lr1, n_gradient_updates(args))
+    kw = dict(
         num_timesteps=args.timesteps,
         num_envs=args.num_envs,
         batch_size=args.batch_size,
         num_minibatches=args.num_minibatches,
         unroll_length=args.unroll_length,
         num_updates_per_batch=args.updates_per_batch,
-        learning_rate=args.learning_rate,
+        learning_rate=learning_rate,
         entropy_cost=args.entropy_cost,
         discounting=args.discounting,
+        gae_lambda=args.gae_lambda,
+        clipping_epsilon=args.clipping_epsilon,
+        max_grad_norm=args.max_grad_norm,
         normalize_observations=True,
         reward_scaling=args.reward_scaling,
         num_evals=args.num_evals,
         num_eval_envs=args.num_eval_envs,
         deterministic_eval=True,
-        seed=args.seed,
+        seed=seed,
     )
+    if args.lr_schedule == "adaptive_kl":
+        kw.update(
+            learning_rate_schedule="ADAPTIVE_KL",
+            desired_kl=args.desired_kl,
+            learning_rate_schedule_min_lr=args.learning_rate / 30.0,
+            learning_rate_schedule_max_lr=args.learning_rate,
+        )
+    return kw
 
 
 def _parse_overrides(items: list[str]) -> dict:
@@ -299,6 +384,16 @@ def _median_alive(final, cap, index):
     return float(np.median(v))
 
 
+def _median_error(env, final, mask) -> list[float] | None:
+    """Median ``|x - (0, z_f, 0, 0)|`` per coordinate over the alive states in ``mask``."""
+    x = np.asarray(final.pipeline_state)
+    alive = mask & (np.asarray(final.done) == 0)
+    if not alive.any():
+        return None
+    err = np.abs(x[alive] - np.array([0.0, env.config.z_f, 0.0, 0.0]))
+    return [float(v) for v in np.median(err, axis=0)]
+
+
 def evaluate(env, policies: dict, states0) -> dict:
     """Success rates (strict/loose) of each policy, split by the capturable label."""
     cap = np.asarray(states0.info["capturable"]) > 0
@@ -316,6 +411,9 @@ def evaluate(env, policies: dict, states0) -> dict:
             "alive_at_horizon_capturable": float(1.0 - np.asarray(final.done)[cap].mean()),
             "median_final_abs_c_x_alive_capturable": _median_alive(final, cap, 0),
             "median_final_speed_alive_capturable": _median_alive(final, cap, None),
+            "median_final_abs_error_alive_not_strict_capturable": _median_error(
+                env, final, cap & ~strict
+            ),
             "mean_return_capturable": float(ret[cap].mean()),
             "mean_return_all": float(ret.mean()),
         }
@@ -333,23 +431,43 @@ def slice_states(env: VHIPBalance, n: int):
     return states, (c_x, cd_x)
 
 
-def main(argv=None) -> int:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="experiments/results/train_vhip_ppo.json")
     p.add_argument("--quick", action="store_true", help="tiny run (smoke test)")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, help="training seeds")
     p.add_argument("--timesteps", type=int, default=None)
+    p.add_argument(
+        "--budget-s",
+        type=float,
+        default=None,
+        help="training wall-clock budget over all seeds (split evenly); default: 480 s on GPU",
+    )
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--num-minibatches", type=int, default=16)
+    p.add_argument("--num-minibatches", type=int, default=None)
     p.add_argument("--unroll-length", type=int, default=20)
     p.add_argument("--updates-per-batch", type=int, default=4)
     p.add_argument("--learning-rate", type=float, default=1e-3)
+    p.add_argument(
+        "--lr-schedule",
+        default="linear",
+        choices=("none", "linear", "adaptive_kl"),
+        help="linear: decay to lr x --final-lr-fraction over the run (AnnealedLR); "
+        "adaptive_kl: Brax's KL-targeting schedule within [lr / 30, lr]",
+    )
+    p.add_argument("--final-lr-fraction", type=float, default=0.05)
+    p.add_argument("--desired-kl", type=float, default=0.01)
+    p.add_argument("--max-grad-norm", type=float, default=1.0)
     p.add_argument("--entropy-cost", type=float, default=1e-2)
     p.add_argument("--discounting", type=float, default=0.99)
+    p.add_argument("--gae-lambda", type=float, default=0.95)
+    p.add_argument("--clipping-epsilon", type=float, default=0.3)
     p.add_argument("--reward-scaling", type=float, default=0.1)
     p.add_argument("--num-evals", type=int, default=None)
     p.add_argument("--num-eval-envs", type=int, default=128)
-    p.add_argument("--n-test", type=int, default=None, help="held-out initial states")
+    p.add_argument("--n-test", type=int, default=None, help="held-out test initial states")
+    p.add_argument("--n-val", type=int, default=None, help="validation states (curve, best)")
     p.add_argument("--grid", type=int, default=None, help="slice grid points per axis")
     p.add_argument("--hidden", default="64,64", help="policy/value MLP widths")
     p.add_argument(
@@ -358,13 +476,7 @@ def main(argv=None) -> int:
         choices=("normal", "tanh_normal"),
         help="policy distribution (normal: the env clips; its std is a learned parameter)",
     )
-    p.add_argument(
-        "--init-noise-std",
-        type=float,
-        default=0.25,
-        help="initial policy std (normal distribution; tanh_normal starts at 0.69)",
-    )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--init-noise-std", type=float, default=0.25, help="initial policy std")
     p.add_argument(
         "--env",
         action="append",
@@ -377,66 +489,92 @@ def main(argv=None) -> int:
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="TrainingTask override (repeatable), e.g. --task log_u_scale=0",
+        help="TrainingTask override (repeatable), e.g. --task fine_features=false",
     )
-    p.add_argument("--n-curve", type=int, default=1024, help="held-out states per curve point")
-    args = p.parse_args(argv)
+    return p
 
-    gpu = jax.default_backend() == "gpu"
+
+def _defaults(args, gpu: bool) -> None:
+    quick = args.quick
     defaults = dict(
-        timesteps=(100_000 if args.quick else (30_000_000 if gpu else 10_000_000)),
-        num_envs=(64 if args.quick else (2048 if gpu else 256)),
-        batch_size=(64 if args.quick else (1024 if gpu else 64)),
-        num_evals=(3 if args.quick else 11),
-        n_test=(512 if args.quick else 4096),
-        grid=(16 if args.quick else 48),
+        seeds=[0] if quick else [0, 1, 2],
+        timesteps=(100_000 if quick else (30_000_000 if gpu else 8_000_000)),
+        num_envs=(64 if quick else (512 if gpu else 256)),
+        batch_size=(64 if quick else (256 if gpu else 128)),
+        num_minibatches=(16 if quick else 8),
+        num_evals=(3 if quick else (31 if gpu else 21)),
+        budget_s=(480.0 if gpu and not quick else None),
+        n_test=(512 if quick else 4096),
+        n_val=(256 if quick else 1024),
+        grid=(16 if quick else 48),
     )
     for k, v in defaults.items():
         if getattr(args, k) is None:
             setattr(args, k, v)
     if args.timesteps < 1 or args.num_envs < 1:
         raise ValueError("--timesteps and --num-envs must be >= 1")
+    if (args.batch_size * args.num_minibatches) % args.num_envs:
+        raise ValueError("--batch-size x --num-minibatches must be a multiple of --num-envs")
 
+
+def _score(entry: dict) -> tuple[float, float]:
+    return (entry["success_strict_capturable"], entry["success_loose_capturable"])
+
+
+def _summary(values: list[float]) -> dict:
+    v = np.asarray(values, float)
+    return {
+        "mean": float(v.mean()),
+        "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+        "min": float(v.min()),
+        "max": float(v.max()),
+        "values": [float(x) for x in v],
+    }
+
+
+class _BudgetReached(Exception):
+    """Raised from the progress callback to end a seed's training within its budget."""
+
+
+def train_one(args, seed, env, task, states_val, states_test, budget_s=None) -> dict:
+    """Train one seed; return its curve, the final and best-on-validation policies' results.
+
+    With ``budget_s``, training stops after the evaluation at which the next evaluation
+    interval would no longer fit; "final" is then the policy of that evaluation.
+    """
+    from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
 
-    env = VHIPBalance(**_parse_overrides(args.env))
-    task = TrainingTask(**_parse_overrides(args.task))
     train_env = PolicyEnv(env, task, train=True)
     eval_env = PolicyEnv(env, task, train=False)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-
-    curve = []
-    t0 = time.perf_counter()
-    test_keys = jax.random.split(jax.random.PRNGKey(10_000 + args.seed), args.n_test)
-    states0 = jax.vmap(env.reset)(test_keys)
-    curve_states = jax.tree.map(lambda v: v[: args.n_curve], states0)
-    curve_cap = np.asarray(curve_states.info["capturable"]) > 0
-    held_out_curve = {}
+    val_cap = np.asarray(states_val.info["capturable"]) > 0
+    curve, val_curve, best = [], {}, {"score": (-1.0, -1.0)}
     eval_s = [0.0]
-    compiled = {}
+    compiled, latest = {}, {}
+    t0 = time.perf_counter()
 
     def policy_params_fn(step, make_policy, params):
-        # Strict success of the deterministic policy on held-out capturable states.
+        # Deterministic policy on the validation states: the curve and early stopping.
         te = time.perf_counter()
         if "fn" not in compiled:
 
             def fn(params):
                 inference = make_policy(params, deterministic=True)
-                policy = learned_policy(eval_env, inference)
-                final, _ = rollout(env, policy, curve_states)
+                final, _ = rollout(env, learned_policy(eval_env, inference), states_val)
                 return final
 
             compiled["fn"] = jax.jit(fn)
         final = compiled["fn"](params)
-        held_out_curve[int(step)] = {
-            "held_out_success_strict_capturable": float(
-                success(env, final, env.tolerance)[curve_cap].mean()
-            ),
-            "held_out_success_loose_capturable": float(
-                success(env, final, LOOSE_TOLERANCE)[curve_cap].mean()
-            ),
+        latest.update(step=int(step), make_policy=make_policy, params=params)
+        entry = {
+            "success_strict_capturable": float(success(env, final, env.tolerance)[val_cap].mean()),
+            "success_loose_capturable": float(success(env, final, LOOSE_TOLERANCE)[val_cap].mean()),
         }
+        val_curve[int(step)] = {f"val_{k}": v for k, v in entry.items()}
+        if _score(entry) > best["score"]:
+            best.update(
+                score=_score(entry), step=int(step), params=jax.tree.map(np.asarray, params)
+            )
         eval_s[0] += time.perf_counter() - te
 
     def progress(step, metrics):
@@ -447,19 +585,26 @@ def main(argv=None) -> int:
                 "eval_episode_reward": float(metrics.get("eval/episode_reward", np.nan)),
                 "eval_episode_fell": float(metrics.get("eval/episode_fell", np.nan)),
                 "eval_episode_balanced_steps": float(metrics.get("eval/episode_balanced", np.nan)),
-                **held_out_curve.get(int(step), {}),
+                "learning_rate": float(metrics.get("training/learning_rate", np.nan)),
             }
         )
+        v = val_curve.get(int(step), {})
         print(
-            f"steps {step:>10d}  t {curve[-1]['wall_s']:7.1f}s  "
-            f"eval reward {curve[-1]['eval_episode_reward']:8.2f}  held-out strict "
-            f"{curve[-1].get('held_out_success_strict_capturable', np.nan):.3f}",
+            f"seed {seed}  steps {step:>10d}  t {curve[-1]['wall_s']:7.1f}s  "
+            f"eval reward {curve[-1]['eval_episode_reward']:8.2f}  val strict/loose "
+            f"{v.get('val_success_strict_capturable', np.nan):.3f}/"
+            f"{v.get('val_success_loose_capturable', np.nan):.3f}",
             flush=True,
         )
+        if budget_s is not None:
+            # The first interval includes the compilation: it does not predict the next one.
+            # Brax reports step 0 before any parameters reach policy_params_fn: not a stop.
+            wall = curve[-1]["wall_s"]
+            interval = wall - curve[-2]["wall_s"] if len(curve) >= 3 else 0.0
+            if len(curve) >= 2 and wall + interval > budget_s:
+                raise _BudgetReached
 
-    from brax.training.agents.ppo import networks as ppo_networks
-
-    kwargs = _ppo_kwargs(args)
+    kwargs = _ppo_kwargs(args, seed)
     hidden = tuple(int(h) for h in args.hidden.split(","))
     network_factory = functools.partial(
         ppo_networks.make_ppo_networks,
@@ -469,41 +614,60 @@ def main(argv=None) -> int:
         noise_std_type="log",
         init_noise_std=args.init_noise_std,
     )
-    make_policy, params, _ = ppo.train(
-        brax_env.to_brax(train_env),
-        episode_length=env.episode_length,
-        wrap_env_fn=brax_env.wrap_for_training,
-        eval_env=brax_env.to_brax(eval_env),
-        progress_fn=progress,
-        policy_params_fn=policy_params_fn,
-        network_factory=network_factory,
-        **kwargs,
-    )
+    try:
+        make_policy, params, _ = ppo.train(
+            brax_env.to_brax(train_env),
+            episode_length=env.episode_length,
+            wrap_env_fn=brax_env.wrap_for_training,
+            eval_env=brax_env.to_brax(eval_env),
+            progress_fn=progress,
+            policy_params_fn=policy_params_fn,
+            network_factory=network_factory,
+            **kwargs,
+        )
+        stopped, env_steps = False, args.timesteps
+    except _BudgetReached:
+        make_policy, params = latest["make_policy"], latest["params"]
+        stopped, env_steps = True, latest["step"]
     train_s = time.perf_counter() - t0
     for c in curve:  # brax runs its first evaluation before the first policy_params_fn
-        c.update(held_out_curve.get(c["env_steps"], {}))
-    learned = learned_policy(eval_env, make_policy(params, deterministic=True))
-
-    def clipped(s):
-        return env.clipped_action(s)
-
-    policies = {"ppo": learned, "clipped_controller": clipped}
-    results = evaluate(env, policies, states0)
-
-    grid_states, (c_x, cd_x) = slice_states(env, args.grid)
-    maps = {}
-    for name, policy in policies.items():
-        final, _ = jax.jit(lambda s, p=policy: rollout(env, p, s))(grid_states)
-        maps[name] = success(env, final, LOOSE_TOLERANCE).reshape(args.grid, args.grid)
-    roa = np.asarray(grid_states.info["capturable"]).reshape(args.grid, args.grid) > 0
-    slice_summary = {
-        name: {
-            "success_loose_in_roa": float(m[roa].mean()),
-            "success_loose_outside_roa": float(m[~roa].mean()),
-        }
-        for name, m in maps.items()
+        c.update(val_curve.get(c["env_steps"], {}))
+    policies = {
+        "ppo_final": learned_policy(eval_env, make_policy(params, deterministic=True)),
+        "ppo_best_val": learned_policy(eval_env, make_policy(best["params"], deterministic=True)),
+    }
+    results = evaluate(env, policies, states_test)
+    return {
+        "seed": seed,
+        "train_wall_s": train_s,
+        "validation_eval_s": eval_s[0],
+        "env_steps": env_steps,
+        "stopped_by_budget": stopped,
+        "train_env_steps_per_s": env_steps / train_s,
+        "train_env_steps_per_s_excl_validation": env_steps / (train_s - eval_s[0]),
+        "best_val_step": best["step"],
+        "learning_curve": curve,
+        "test": results,
+        "_policies": policies,
+        "_params": {"final": jax.tree.map(np.asarray, params), "best_val": best["params"]},
     }
 
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    gpu = jax.default_backend() == "gpu"
+    _defaults(args, gpu)
+
+    env = VHIPBalance(**_parse_overrides(args.env))
+    task = TrainingTask(**_parse_overrides(args.task))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+
+    # One test set and one (disjoint) validation set for every seed.
+    states_test = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(10_000), args.n_test))
+    states_val = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(20_000), args.n_val))
+    clipped = evaluate(env, {"clipped_controller": env.clipped_action}, states_test)
+    hidden = [int(h) for h in args.hidden.split(",")]
     doc = {
         "experiment": "train_vhip_ppo",
         "argv": list(argv) if argv is not None else sys.argv[1:],
@@ -514,69 +678,118 @@ def main(argv=None) -> int:
         "env_config": dataclasses.asdict(env.config),
         "training_task": dataclasses.asdict(task),
         "ppo": {
-            **kwargs,
-            "hidden_layer_sizes": list(hidden),
+            **_ppo_kwargs(args, seed=None),
+            "lr_schedule": args.lr_schedule,
+            "final_lr_fraction": args.final_lr_fraction,
+            "n_gradient_updates": n_gradient_updates(args),
+            "hidden_layer_sizes": hidden,
             "distribution": args.distribution,
             "init_noise_std": args.init_noise_std,
         },
-        "train_wall_s": train_s,
-        "held_out_curve_eval_s": eval_s[0],
-        "train_env_steps_per_s": args.timesteps / train_s,
-        "train_env_steps_per_s_excl_held_out_curve": args.timesteps / (train_s - eval_s[0]),
-        "learning_curve": curve,
-        "held_out": results,
-        "loose_tolerance": LOOSE_TOLERANCE._asdict(),
+        "success_definition": (
+            "episode reaches the 3 s horizon without terminating and its final state is at "
+            "(0, z_f, 0, 0) within the tolerance; rates over the test states inside the "
+            "clipped controller's ROA (4.5) & (4.7) (info['capturable'])"
+        ),
         "strict_tolerance": env.tolerance._asdict(),
-        "slice_fig_4_6": {"grid": args.grid, **slice_summary},
+        "loose_tolerance": LOOSE_TOLERANCE._asdict(),
+        "test_set": {"key": 10_000, "n_states": args.n_test},
+        "validation_set": {"key": 20_000, "n_states": args.n_val},
+        "clipped_controller": clipped["clipped_controller"],
+        "n_test_capturable": clipped["n_capturable"],
+        "seeds": [],
+    }
+    runs = []
+    for seed in args.seeds:
+        budget = None if args.budget_s is None else args.budget_s / len(args.seeds)
+        run = train_one(args, seed, env, task, states_val, states_test, budget)
+        runs.append(run)
+        doc["seeds"].append({k: v for k, v in run.items() if not k.startswith("_")})
+        for name in ("ppo_final", "ppo_best_val"):
+            doc[f"summary_{name}"] = {
+                key: _summary([r["test"][name][key] for r in runs])
+                for key in (
+                    "success_strict_capturable",
+                    "success_loose_capturable",
+                    "alive_at_horizon_capturable",
+                    "mean_return_capturable",
+                )
+            }
+        doc["total_wall_s"] = sum(r["train_wall_s"] for r in runs)
+        out.write_text(json.dumps(doc, indent=2))  # after every seed
+        with open(out.with_name(out.stem + "_params.pkl"), "wb") as f:
+            pickle.dump({r["seed"]: r["_params"] for r in runs}, f)
+        print(json.dumps(run["test"], indent=2), flush=True)
+
+    grid_states, (c_x, cd_x) = slice_states(env, args.grid)
+    policies = {
+        "ppo_best_val": runs[0]["_policies"]["ppo_best_val"],
+        "clipped_controller": env.clipped_action,
+    }
+    maps = {}
+    for name, policy in policies.items():
+        final, _ = jax.jit(lambda s, p=policy: rollout(env, p, s))(grid_states)
+        maps[name] = success(env, final, LOOSE_TOLERANCE).reshape(args.grid, args.grid)
+    roa = np.asarray(grid_states.info["capturable"]).reshape(args.grid, args.grid) > 0
+    doc["slice_fig_4_6"] = {
+        "grid": args.grid,
+        "seed": runs[0]["seed"],
+        **{
+            name: {
+                "success_loose_in_roa": float(m[roa].mean()),
+                "success_loose_outside_roa": float(m[~roa].mean()),
+            }
+            for name, m in maps.items()
+        },
     }
     out.write_text(json.dumps(doc, indent=2))
-    with open(out.with_name(out.stem + "_params.pkl"), "wb") as f:
-        pickle.dump(jax.tree.map(np.asarray, params), f)
-    _plot(out.with_suffix(".png"), curve, maps, roa, c_x, cd_x, results)
-    print(json.dumps(results, indent=2))
+    _plot(out.with_suffix(".png"), doc, maps, roa, c_x, cd_x)
+    print(json.dumps({k: doc[k] for k in ("summary_ppo_final", "summary_ppo_best_val")}, indent=2))
     return 0
 
 
-def _plot(path, curve, maps, roa, c_x, cd_x, results):
+def _plot(path, doc, maps, roa, c_x, cd_x):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    steps = [c["env_steps"] for c in curve]
-    axes[0].plot(steps, [c["eval_episode_reward"] for c in curve], "o-")
-    axes[0].set_xlabel("environment steps")
-    axes[0].set_ylabel("eval episode reward")
-    axes[0].set_title("PPO on VHIPBalance")
-    pts = [c for c in curve if "held_out_success_strict_capturable" in c]
-    if pts:
-        ax2 = axes[0].twinx()
-        for k, style in (("strict", "s-"), ("loose", "^--")):
-            ax2.plot(
+    fig, axes = plt.subplots(1, 4, figsize=(20, 4.2))
+    ref = doc["clipped_controller"]
+    for k, ax in zip(("strict", "loose"), axes[:2], strict=True):
+        for run in doc["seeds"]:
+            pts = [c for c in run["learning_curve"] if f"val_success_{k}_capturable" in c]
+            ax.plot(
                 [c["env_steps"] for c in pts],
-                [c[f"held_out_success_{k}_capturable"] for c in pts],
-                style,
-                color="tab:green",
-                label=f"held-out success ({k}), capturable states",
+                [c[f"val_success_{k}_capturable"] for c in pts],
+                "o-",
+                ms=3,
+                label=f"PPO seed {run['seed']}",
             )
-        ax2.axhline(
-            results["clipped_controller"]["success_strict_capturable"],
-            color="k",
-            ls=":",
-            label="clipped controller (4.22), strict",
+        ax.axhline(ref[f"success_{k}_capturable"], color="k", ls=":", label="clipped (4.22)")
+        ax.set_ylim(0, 1)
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(f"validation success ({k})")
+        s = doc["summary_ppo_best_val"][f"success_{k}_capturable"]
+        ax.set_title(
+            f"PPO on VHIPBalance, {k} tolerance\n"
+            f"test (best-val): {s['mean']:.1%} ± {s['std']:.1%}; clipped "
+            f"{ref[f'success_{k}_capturable']:.1%}",
+            fontsize=9,
         )
-        ax2.set_ylim(0, 1)
-        ax2.set_ylabel("success rate")
-        ax2.legend(loc="lower right", fontsize=8)
+        ax.legend(fontsize=7, loc="lower right")
     ext = [c_x[0], c_x[-1], cd_x[0], cd_x[-1]]
-    for ax, name in zip(axes[1:], ["ppo", "clipped_controller"], strict=True):
+    for ax, name in zip(axes[2:], ["ppo_best_val", "clipped_controller"], strict=True):
         ax.imshow(
             maps[name], origin="lower", extent=ext, aspect="auto", cmap="Greens", vmin=0, vmax=1.5
         )
         ax.contour(c_x, cd_x, roa.astype(float), levels=[0.5], colors="k")
-        rate = results[name]["success_loose_capturable"]
-        ax.set_title(f"{name}: balanced (green); ROA (4.7) black\nheld-out success {rate:.1%}")
+        label = (
+            f"{name} (seed {doc['slice_fig_4_6']['seed']})"
+            if name != "clipped_controller"
+            else name
+        )
+        ax.set_title(f"{label}: balanced, loose (green)\nROA (4.7) black", fontsize=9)
         ax.set_xlabel("c_x0 [m]")
         ax.set_ylabel("cd_x0 [m/s]")
     fig.tight_layout()
