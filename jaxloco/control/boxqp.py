@@ -31,7 +31,7 @@ import numpy as np
 SOLVED, MAX_ITER = 1, 2
 
 EPS_ACTIVE = 1e-3  # cap of the epsilon-active set, relative to |x|_inf
-_STEPS = 2.0 ** -np.arange(6)  # line-search candidates 1, 1/2, ..., 1/32
+_STEPS = 2.0 ** -np.arange(12)  # line-search candidates 1, 1/2, ..., 1/2048
 
 
 class BoxQPResult(NamedTuple):
