@@ -14,8 +14,9 @@ MINLP built by :func:`jaxloco.planners.minlp.build`:
    without the big-M disjunctions (only the assigned region's variables exist), with
    Ipopt in three stages (:class:`SequenceNLP`): without the torque balance (5.3) from a
    walking-like guess (a cheap kinematic filter); least squares on the torque-balance
-   residual under all other constraints (zero residual = feasible; a positive one rejects
-   the sequence); the full NLP from that point.
+   residual under all other constraints, in segments stopped once the residual stalls
+   (zero residual = feasible; a positive one rejects the sequence,
+   :func:`least_squares_torque`); the full NLP from that point.
 3. Map the NLP point back to every variable of the MINLP (the inactive regions' local
    variables are projected into their boxes), check it with SCIP's own feasibility check
    on the original model (``checkSol``) and return it.
@@ -53,7 +54,10 @@ IPOPT_OPTIONS = {
 # reach ~1e-12 here; infeasible ones stop at 1e0-1e2.
 TORQUE_RESIDUAL_MAX = 1e-6
 RESIDUAL_MAX_ITER = 300  # the feasible scenario-2 sequence needs ~170 iterations
+RESIDUAL_SEGMENT_ITER = 40  # iterations per segment of the least-squares stage
+RESIDUAL_STALL = 0.1  # a segment that lowers the residual by less than this has stalled
 KINEMATIC_MAX_ITER = 150  # kinematic stages that succeed take 5-40 iterations
+KINEMATIC_OPTIONS: dict = {}  # limited-memory Hessian here was 17 % slower overall
 # Relaxed CoP distance bounds (m) tried when the full NLP fails after the kinematic stage.
 # Off by default: on scenario 2 it rescued no sequence that the direct solve missed and
 # doubled the time spent on sequences that fail.
@@ -175,23 +179,16 @@ def footholds_feasible(scenario, seq: np.ndarray, contacts=None) -> bool:
     return foothold_margin(scenario, seq, contacts=contacts) >= 0.0
 
 
-def foothold_margin(scenario, seq: np.ndarray, cap: float = 0.1, contacts=None) -> float:
-    """Largest slack ``t <= cap`` with which footholds satisfy the linear foothold rules.
+def _foothold_columns(scenario, seq: np.ndarray, contacts, extra: int = 0):
+    """Footholds of ``seq`` as affine maps of LP columns (shared by the foothold filters).
 
-    One LP over the footholds of ``seq``: every foothold in its region's polygon, each
-    step within ``delta_r_max - t`` per coordinate of the previous foothold (5.4.7 /
-    problem.jl Δr), and the cross-over rule with margin ``t`` at every piece after the
-    first. ``t < 0`` (returned as ``-inf``) means no footholds exist: the sequence is
-    infeasible for the MINLP. ``contacts`` names the contact of each column of
-    ``seq`` (default: all, in order); the cross-over rule needs both of its contacts.
+    Returns ``(ref, cols, affine)``: ``ref[i, j]`` is ``(region or None or "free", column
+    offset or fixed point)``, ``cols`` the number of columns (``extra`` trailing ones
+    included) and ``affine(ref[i, j])`` the world point as ``(M (3, cols), m (3,))``.
     """
-    from scipy.optimize import linprog
-
-    prm = scenario.parameters
     n_p, n_c = seq.shape
-    contacts = list(range(len(scenario.contacts))) if contacts is None else list(contacts)
     cols = 0
-    ref = np.empty((n_p, n_c), dtype=object)  # (region or None, column offset or fixed point)
+    ref = np.empty((n_p, n_c), dtype=object)
     for j, ct in enumerate(scenario.contacts[c] for c in contacts):
         for i in range(n_p):
             k = seq[i, j]
@@ -207,13 +204,10 @@ def foothold_margin(scenario, seq: np.ndarray, cap: float = 0.1, contacts=None) 
                 else:
                     ref[i, j] = (land, cols)
                     cols += 2
-    if cols == 0:
-        return cap
-    tcol = cols  # the margin variable t is the last column
-    cols += 1
+    n_free = cols
+    cols += extra
 
     def affine(rf):
-        """World point of a foothold as (M (3, cols), m (3,))."""
         mm, off = np.zeros((3, cols)), np.zeros(3)
         kind, val = rf
         if kind is None:
@@ -225,6 +219,28 @@ def foothold_margin(scenario, seq: np.ndarray, cap: float = 0.1, contacts=None) 
             mm[:, val : val + 2] = rg.rotation[:, :2]
             off = rg.translation.copy()
         return mm, off
+
+    return ref, n_free, cols, affine
+
+
+def foothold_margin(scenario, seq: np.ndarray, cap: float = 0.1, contacts=None) -> float:
+    """Largest slack ``t <= cap`` with which footholds satisfy the linear foothold rules.
+
+    One LP over the footholds of ``seq``: every foothold in its region's polygon, each
+    step within ``delta_r_max - t`` per coordinate of the previous foothold (5.4.7 /
+    problem.jl Δr), and the cross-over rule with margin ``t`` at every piece after the
+    first. ``t < 0`` (returned as ``-inf``) means no footholds exist: the sequence is
+    infeasible for the MINLP. ``contacts`` names the contact of each column of
+    ``seq`` (default: all, in order); the cross-over rule needs both of its contacts.
+    """
+    from scipy.optimize import linprog
+
+    prm = scenario.parameters
+    n_p, n_c = seq.shape
+    contacts = list(range(len(scenario.contacts))) if contacts is None else list(contacts)
+    ref, tcol, cols, affine = _foothold_columns(scenario, seq, contacts, extra=1)
+    if tcol == 0:
+        return cap
 
     a_ub, b_ub = [], []
     seen = set()
@@ -266,6 +282,135 @@ def foothold_margin(scenario, seq: np.ndarray, cap: float = 0.1, contacts=None) 
     bounds = [(None, None)] * (cols - 1) + [(None, cap)]
     res = linprog(cost, A_ub=np.array(a_ub), b_ub=np.array(b_ub), bounds=bounds, method="highs")
     return float(res.x[tcol]) if res.status == 0 else -np.inf
+
+
+def footholds_global(scenario, seq: np.ndarray, target=None, time_limit: float = 2.0):
+    """Footholds of ``seq`` under every foothold-only constraint, solved globally by SCIP.
+
+    The constraints of the MINLP with ``z`` fixed that involve only the footholds: polygons
+    (5.4.5), the world box, steps within ``delta_r_max`` per coordinate, the cross-over rule
+    and the nonconvex minimum inter-contact distance ``|r_a - r_b| >= d_min`` at every piece
+    after the first. SCIP's spatial branch and bound proves infeasibility, so a ``None``
+    return means the sequence has no feasible point in the MINLP; it is not a relaxation
+    of anything beyond dropping the other variables (a projection).
+
+    Args:
+        scenario: the planning problem.
+        seq: the contact sequence ``(P, J)``.
+        target: footholds ``(P, J, 3)`` to stay near (squared distance minimised), e.g. the
+            walking-like guess of :meth:`SequenceNLP.initial_guess`; ``None``: any point.
+        time_limit: SCIP's limit (s).
+
+    Returns:
+        ``(feasible, r)``: ``feasible`` is False only when SCIP proved infeasibility (a time
+        limit counts as feasible); ``r`` the footholds ``(P, J, 3)`` found (or ``None``).
+    """
+    import pyscipopt as scip
+
+    from .minlp import _bounds_box
+
+    prm = scenario.parameters
+    n_p, n_c = seq.shape
+    ref, cols, _, _ = _foothold_columns(scenario, seq, list(range(n_c)))
+    if cols == 0:
+        return True, None
+    r_lo, r_hi = _bounds_box(scenario)
+    m = scip.Model()
+    m.hideOutput()
+    m.setParam("limits/time", float(time_limit))
+    m.setParam("parallel/maxnthreads", 1)
+    xs = {}
+
+    def point(rf):
+        kind, val = rf
+        if kind is None:
+            return [float(x) for x in val]
+        if kind == "free":
+            if val not in xs:
+                xs[val] = [m.addVar(lb=r_lo[a], ub=r_hi[a]) for a in range(3)]
+            return xs[val]
+        rg = scenario.regions[kind]
+        if val not in xs:
+            v = _vertices_local(rg)
+            u = [m.addVar(lb=v.min(0)[a], ub=v.max(0)[a]) for a in range(2)]
+            for h in range(len(rg.b)):
+                m.addCons(rg.A[h][0] * u[0] + rg.A[h][1] * u[1] <= float(rg.b[h]))
+            w = [m.addVar(lb=r_lo[a], ub=r_hi[a]) for a in range(3)]  # world point, in the box
+            for a in range(3):
+                rot = rg.rotation[a]
+                m.addCons(w[a] == rot[0] * u[0] + rot[1] * u[1] + float(rg.translation[a]))
+            xs[val] = w
+        return xs[val]
+
+    pts = np.empty((n_p, n_c), dtype=object)
+    for j in range(n_c):
+        for i in range(n_p):
+            pts[i, j] = point(ref[i, j])
+            if i > 0 and seq[i, j] == SWING:
+                for a in range(3):
+                    dr = pts[i, j][a] - pts[i - 1, j][a]
+                    if not isinstance(dr, float):
+                        m.addCons(dr <= prm["delta_r_max"])
+                        m.addCons(dr >= -prm["delta_r_max"])
+    d_min = prm["min_inter_contact_distance"]
+    cross = scenario.crossover
+    for i in range(1, n_p):
+        for j1 in range(n_c):
+            for j2 in range(j1 + 1, n_c):
+                d = [pts[i, j1][a] - pts[i, j2][a] for a in range(3)]
+                if all(isinstance(x, float) for x in d):
+                    continue
+                m.addCons(sum(x * x for x in d) >= d_min**2)
+        if cross is not None:
+            ja, jb = cross["contacts"]
+            e = cross["axis"]
+            expr = sum(e[a] * (pts[i, ja][a] - pts[i, jb][a]) for a in range(3) if e[a])
+            if not isinstance(expr, float):
+                m.addCons(expr >= cross["min"])
+    if target is not None:
+        # nearest footholds to the target (squared distance, epigraph form)
+        obj = m.addVar(lb=0.0, ub=None)
+        m.addCons(
+            obj
+            >= sum(
+                (x - float(target[i, j, a])) * (x - float(target[i, j, a]))
+                for i in range(n_p)
+                for j in range(n_c)
+                for a, x in enumerate(pts[i, j])
+                if not isinstance(x, float) and (i == 0 or seq[i, j] == SWING)
+            )
+        )
+        m.setObjective(obj)
+        m.setParam("limits/gap", 1e-2)
+    m.optimize()
+    if m.getStatus() == "infeasible":
+        return False, None
+    if m.getNSols() == 0:
+        return True, None
+    sol = m.getBestSol()
+    r = np.array(
+        [
+            [[x if isinstance(x, float) else sol[x] for x in pts[i, j]] for j in range(n_c)]
+            for i in range(n_p)
+        ]
+    )
+    return True, r
+
+
+def _obj(a: np.ndarray) -> np.ndarray:
+    """Object array of Python floats: SX arithmetic with NumPy scalars converts each one."""
+    return np.array(np.asarray(a, float).tolist(), dtype=object)
+
+
+_VERTS: dict = {}
+
+
+def _vertices_local(rg) -> np.ndarray:
+    """``rg.vertices_local``, cached (the polygon is recomputed on every access)."""
+    key = (rg.A.tobytes(), rg.b.tobytes())
+    if key not in _VERTS:
+        _VERTS[key] = rg.vertices_local
+    return _VERTS[key]
 
 
 class SequenceNLP:
@@ -346,11 +491,11 @@ class SequenceNLP:
                     r[i, j], u[i, j] = r[i - 1, j], u[i - 1, j]
                 elif land != SWING:
                     rg = sc.regions[land]
-                    v = rg.vertices_local
+                    v = _vertices_local(rg)
                     u[i, j] = var((2,), v.min(0), v.max(0))
                     for h in range(len(rg.b)):
-                        bound("poly", rg.A[h] @ u[i, j], -np.inf, float(rg.b[h]))
-                    r[i, j] = rg.rotation[:, :2] @ u[i, j] + rg.translation
+                        bound("poly", _obj(rg.A[h]) @ u[i, j], -np.inf, float(rg.b[h]))
+                    r[i, j] = _obj(rg.rotation[:, :2]) @ u[i, j] + _obj(rg.translation)
                     for a in range(3):
                         bound("rbox", r[i, j][a], r_lo[a], r_hi[a])
                 else:
@@ -364,9 +509,9 @@ class SequenceNLP:
                     p[i, j] = np.array([r[i, j]] * 4, dtype=object)
                     continue
                 rg = sc.regions[k]
-                v = rg.vertices_local
+                v = _vertices_local(rg)
                 q[i, j] = var((4, 2), v.min(0) - d_p, v.max(0) + d_p)
-                p[i, j] = q[i, j] @ rg.rotation[:, :2].T + rg.translation
+                p[i, j] = q[i, j] @ _obj(rg.rotation[:, :2].T) + _obj(rg.translation)
                 for l in range(4):
                     dq = q[i, j, l] - u[i, j]
                     bound("cop", dq[0] * dq[0] + dq[1] * dq[1], -np.inf, d_p**2)
@@ -377,7 +522,7 @@ class SequenceNLP:
                     [-rg.mu * f_max, -rg.mu * f_max, 0],
                     [rg.mu * f_max, rg.mu * f_max, f_max],
                 )
-                f[i, j] = fbar[i, j] @ rg.rotation.T
+                f[i, j] = fbar[i, j] @ _obj(rg.rotation.T)
                 for l in range(2):
                     fx, fy, fz = fbar[i, j, l]
                     bound("friction", fx * fx + fy * fy - rg.mu**2 * fz * fz, -np.inf, 0.0)
@@ -387,7 +532,7 @@ class SequenceNLP:
             ftot = sum(f[i, j] for j in range(n_c))
             for l in range(2):
                 for a in range(3):
-                    bound("dyn", c2[l, a] - (g[a] + ftot[l, a]) * dtsq[i], 0.0, 0.0)
+                    bound("dyn", c2[l, a] - (float(g[a]) + ftot[l, a]) * dtsq[i], 0.0, 0.0)
             self._torque_terms.append(
                 (c[i], ftot, [(p[i, j], f[i, j]) for j in range(n_c) if self.seq[i, j] != SWING])
             )
@@ -499,9 +644,17 @@ class SequenceNLP:
         return np.asarray(fn(xs)).reshape(np.asarray(arr, dtype=object).shape)
 
     def initial_guess(
-        self, height: float = 0.95, dt0: float = 1.0, lateral: float = 0.15
+        self,
+        height: float = 0.95,
+        dt0: float = 1.0,
+        lateral: float = 0.15,
+        footholds: np.ndarray | None = None,
     ) -> np.ndarray:
-        """A walking-like start: CoM through the midpoints of the footholds (Catmull-Rom)."""
+        """A walking-like start: CoM through the midpoints of the footholds (Catmull-Rom).
+
+        Footholds: region centres shifted to the contact's side, or ``footholds`` (world,
+        ``(P, J, 3)``, e.g. from :func:`footholds_global`) where given.
+        """
         sc = self.problem.scenario
         seq = self.seq
         n_p, n_c = seq.shape
@@ -523,11 +676,11 @@ class SequenceNLP:
                 d /= max(np.linalg.norm(d), 1e-9)
                 side = (sc.contacts[j].position - sc.com0) @ np.array([-d[1], d[0], 0.0])
                 target = rg.translation + np.sign(side) * lateral * np.array([-d[1], d[0], 0.0])
-                loc = np.clip(
-                    rg.to_local(target)[:2],
-                    rg.vertices_local.min(0) + 0.01,
-                    rg.vertices_local.max(0) - 0.01,
-                )
+                vl = _vertices_local(rg)
+                if footholds is not None:
+                    loc = rg.to_local(footholds[i, j])[:2]
+                else:
+                    loc = np.clip(rg.to_local(target)[:2], vl.min(0) + 0.01, vl.max(0) - 0.01)
                 setv(sym, loc[a])
         rv = self._eval(self.r, x0)
         mid = rv.mean(axis=1) + np.array([0, 0, height])
@@ -639,6 +792,7 @@ class SequenceNLP:
         ubg=None,
         objective: str | None = None,
         max_iter: int | None = None,
+        options: dict | None = None,
     ) -> dict:
         """One Ipopt solve; returns the point, status, iterations, CPU time and violation.
 
@@ -649,6 +803,7 @@ class SequenceNLP:
             objective: ``None`` (feasibility) or ``"torque_residual"`` (least squares on
                 the torque balance (5.3), :meth:`torque_residual`).
             max_iter: Ipopt iteration cap (default ``IPOPT_OPTIONS``).
+            options: further Ipopt options (e.g. ``KINEMATIC_OPTIONS``).
         """
         ca = self._ca
         lbg = self.lbg if lbg is None else lbg
@@ -664,7 +819,8 @@ class SequenceNLP:
             opts["ipopt.max_iter"] = RESIDUAL_MAX_ITER
         if max_iter is not None:
             opts["ipopt.max_iter"] = int(max_iter)
-        key = (verbose, opts.get("ipopt.max_cpu_time"), objective, opts.get("ipopt.max_iter"))
+        opts |= {f"ipopt.{k}": v for k, v in (options or {}).items()}
+        key = (verbose, objective, tuple(sorted(opts.items())))
         if key not in self._solvers:
             f = self.torque_residual() if objective == "torque_residual" else 0
             self._solvers[key] = ca.nlpsol(
@@ -761,6 +917,37 @@ def check_in_scip(problem, values: dict) -> bool:
     return bool(m.checkSol(sol, printreason=False, completely=True, original=True))
 
 
+def least_squares_torque(nlp: SequenceNLP, x0, time_limit=None, verbose=False) -> dict:
+    """Least squares on the torque-balance residual (5.3), stopped when it stagnates.
+
+    Ipopt runs in segments of ``RESIDUAL_SEGMENT_ITER`` iterations from the previous
+    segment's point, up to ``RESIDUAL_MAX_ITER`` in all. It stops early when the residual
+    is below ``TORQUE_RESIDUAL_MAX`` (the sequence goes on to the full NLP) or when a segment
+    lowered it by less than the fraction ``RESIDUAL_STALL`` while it is still above that
+    threshold: the iterates sit at a positive local minimum of the residual, which is the
+    rejection criterion of the stage, reached without the remaining iterations.
+    """
+    t0 = time.process_time()
+    x, its, prev, out = x0, 0, np.inf, None
+    while its < RESIDUAL_MAX_ITER:
+        left = None if time_limit is None else time_limit - (time.process_time() - t0)
+        if left is not None and left <= 0.05:
+            break
+        n = min(RESIDUAL_SEGMENT_ITER, RESIDUAL_MAX_ITER - its)
+        # the same limit each segment, so that one compiled solver serves them all
+        out = nlp.solve(x, time_limit, verbose, objective="torque_residual", max_iter=n)
+        its += out["iterations"]
+        x = out["x"]  # intermediate iterates may still violate constraints slightly
+        obj = out["objective"]
+        if obj <= TORQUE_RESIDUAL_MAX or out["status"] == "Solve_Succeeded":
+            break
+        if obj > (1.0 - RESIDUAL_STALL) * prev:
+            break
+        prev = obj
+    out = out or {"x": x0, "objective": np.inf, "max_violation": np.inf, "status": "stopped"}
+    return out | {"iterations": its, "time_s": time.process_time() - t0}
+
+
 def solve_sequences(problem, time_limit: float | None = None, verbose: bool = False):
     """Try contact sequences in order until one gives a feasible point of the MINLP.
 
@@ -792,7 +979,13 @@ def solve_sequences(problem, time_limit: float | None = None, verbose: bool = Fa
         lim = IPOPT_PER_SEQUENCE_S if left is None else min(left, IPOPT_PER_SEQUENCE_S)
         # Kinematic filter first: the NLP without the torque balance is cheaper to build.
         kin = SequenceNLP(problem, seq, torque_balance=False)
-        res = kin.solve(kin.initial_guess(), lim, verbose, max_iter=KINEMATIC_MAX_ITER)
+        res = kin.solve(
+            kin.initial_guess(),
+            lim,
+            verbose,
+            max_iter=KINEMATIC_MAX_ITER,
+            options=KINEMATIC_OPTIONS,
+        )
         rnd = {
             "sequence": seq.tolist(),
             "stages": [f"{res['status']} ({res['iterations']} it)"],
@@ -805,11 +998,13 @@ def solve_sequences(problem, time_limit: float | None = None, verbose: bool = Fa
             continue
         # Least-squares torque balance under the other constraints: zero residual means
         # the sequence is feasible; a clearly positive one rejects it (elastic stage).
-        lsq = kin.solve(res["x"], lim, verbose, objective="torque_residual")
+        lsq = least_squares_torque(kin, res["x"], lim, verbose)
         rnd["stages"].append(f"{lsq['status']} ({lsq['iterations']} it)")
         rnd["ipopt_time_s"] += lsq["time_s"]
         rnd["torque_residual"] = lsq["objective"]
-        if lsq["max_violation"] > 1e-6 or lsq["objective"] > TORQUE_RESIDUAL_MAX:
+        # A stop on a small residual may leave an iterate slightly outside the other
+        # constraints: the full NLP from it restores them (or the sequence fails there).
+        if not lsq["objective"] <= TORQUE_RESIDUAL_MAX:
             rnd["max_violation"] = np.inf
             log.info("sequence %s: %s", seq.T.tolist(), rnd["stages"])
             continue

@@ -148,3 +148,57 @@ def test_sequence_strategy_infeasible_scenario_raises():
     d["initial"]["com"][2] = 1.3
     with pytest.raises(pl.PlanningError, match="no feasible plan"):
         pl.plan(sc_mod.parse_scenario(d), "variable", strategy="sequence", time_limit=20)
+
+
+def test_footholds_global_proves_min_distance_infeasibility():
+    """SCIP's foothold check includes the nonconvex |r_a - r_b| >= d_min that the LP omits."""
+    s1 = pl.load_scenario("1")
+    sw = sq.SWING
+    seq = np.array([[0, 0], [sw, 0], [1, sw], [1, 1]])
+    ok, r = sq.footholds_global(s1, seq)
+    assert ok and r is not None
+    prm = s1.parameters
+    for i in range(1, seq.shape[0]):
+        assert np.linalg.norm(r[i, 0] - r[i, 1]) >= prm["min_inter_contact_distance"] - 1e-6
+        for j in range(2):
+            if seq[i, j] == sw:
+                assert np.max(np.abs(r[i, j] - r[i - 1, j])) <= prm["delta_r_max"] + 1e-6
+    d = copy.deepcopy(s1.raw)
+    d["parameters"]["min_inter_contact_distance"] = 3.0  # wider than any region pair
+    far = sc_mod.parse_scenario(d)
+    assert sq.footholds_feasible(far, seq)  # the LP does not see the distance
+    assert sq.footholds_global(far, seq) == (False, None)
+
+
+class _ScriptedNLP:
+    """Stand-in for SequenceNLP.solve returning a scripted residual per segment."""
+
+    def __init__(self, objectives, final_status="Maximum_Iterations_Exceeded"):
+        self.objectives, self.final_status, self.calls = list(objectives), final_status, 0
+
+    def solve(self, x, time_limit, verbose, objective=None, max_iter=None):
+        assert objective == "torque_residual" and max_iter <= sq.RESIDUAL_SEGMENT_ITER
+        obj = self.objectives[self.calls]
+        self.calls += 1
+        last = self.calls == len(self.objectives)
+        status = self.final_status if last else "Maximum_Iterations_Exceeded"
+        return {"x": x, "objective": obj, "iterations": max_iter, "status": status,
+                "max_violation": 0.0}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("objectives", "calls"),
+    [
+        ([100.0, 95.0, 1.0], 2),  # stalls at a positive residual: rejected after 2 segments
+        ([100.0, 50.0, 1e-3, 1e-9, 1.0], 4),  # converges: stops once below the threshold
+        ([100.0] + [100.0 * 0.5**k for k in range(1, 20)], None),  # iteration cap
+    ],
+)
+def test_least_squares_torque_stopping_rule(objectives, calls):
+    nlp = _ScriptedNLP(objectives)
+    out = sq.least_squares_torque(nlp, np.zeros(3))
+    n_max = -(-sq.RESIDUAL_MAX_ITER // sq.RESIDUAL_SEGMENT_ITER)
+    expect = calls if calls is not None else n_max
+    assert nlp.calls == expect
+    assert out["objective"] == objectives[expect - 1]
+    assert out["iterations"] <= sq.RESIDUAL_MAX_ITER
