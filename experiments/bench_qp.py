@@ -351,6 +351,38 @@ def main(argv=None) -> int:
         med, p99 = lat[name]["median_us"], lat[name]["p99_us"]
         print(f"latency {name}: median {med:.0f} us, p99 {p99:.0f} us")
 
+    # In-executable latency: the n1 warm (cold) solves run one after another inside one
+    # compiled lax.scan, as inside a jitted control loop; per solve, no dispatch and no
+    # output-buffer handling (which costs ~5 µs per returned array at batch 1 on CPU).
+    stk = lambda rows: [jnp.stack(c) for c in zip(*rows, strict=True)]
+    seq_d1 = stk(one1)
+    seq_prev = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *prev1)
+
+    def _seq(with_init):
+        def body(acc, a):
+            sol = solve(*a[:8], init=a[8]) if with_init else solve(*a[:8])
+            return acc + sol.x[0], None
+
+        args = (*seq_d1, seq_prev) if with_init else tuple(seq_d1)
+        f = jax.jit(lambda *a: jax.lax.scan(body, jnp.zeros((), dt), a)[0])
+        return f.lower(*args).compile(), args
+
+    for name, with_init in (("cold_in_executable", False), ("warm_in_executable", True)):
+        f, sargs = _seq(with_init)
+        jax.block_until_ready(f(*sargs))
+        ts = []
+        for _ in range(max(5, n_lat // 10)):
+            t = time.perf_counter()
+            jax.block_until_ready(f(*sargs))
+            ts.append((time.perf_counter() - t) / n1)
+        ts = np.array(ts) * 1e6
+        lat[name] = {
+            "median_us": float(np.median(ts)),
+            "p99_us": float(np.percentile(ts, 99)),
+            "note": f"mean over {n1} sequential solves in one lax.scan; median/p99 over runs",
+        }
+        print(f"latency {name}: median {lat[name]['median_us']:.0f} us per solve")
+
     dev = jax.devices()[0]
     best = max(max(r["warm"]["solves_per_s"], r["fixed_warm"]["solves_per_s"]) for r in rows)
     result = {

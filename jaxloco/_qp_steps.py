@@ -22,19 +22,19 @@ def ruiz(P, C, q, iters):
     P̄ = c D P D, q̄ = c D q, C̄ = E C D are balanced."""
     n, mc = q.shape[0], C.shape[0]
     dt = q.dtype
-    aP, aC = jnp.abs(P), jnp.abs(C)
-
-    def body(_, s):
-        # One pass over the blocks of K = [[|P|, |C|ᵀ, I], [|C|, 0, 0], [I, 0, 0]] (the
-        # 0/I blocks never formed): infinity norms of the scaled columns, s /= sqrt(norm).
-        D, Ec, Eb = s[:n], s[n : n + mc], s[n + mc :]
-        colP = jnp.max(aP * D[None, :], 1)
-        colC = jnp.max(aC * Ec[:, None], 0, initial=0.0)
-        nD = D * jnp.maximum(jnp.maximum(colP, colC), Eb)
-        nE = Ec * jnp.max(aC * D[None, :], 1, initial=0.0)
-        return s / jnp.sqrt(_limit(jnp.concatenate([nD, nE, Eb * D])))
-
-    s = jax.lax.fori_loop(0, iters, body, jnp.ones(2 * n + mc, dt))
+    aC = jnp.abs(C)
+    # |K| without the bound rows: [[|P|, |C|ᵀ], [|C|, 0]] (the bound rows' identity block
+    # enters through Eb below). One pass is then one fused broadcast-multiply-max
+    # reduction and one elementwise update (the loop is unrolled: at batch 1 on CPU each
+    # op costs more than its arithmetic).
+    M = jnp.block([[jnp.abs(P), aC.T], [aC, jnp.zeros((mc, mc), dt)]])
+    t, Eb = jnp.ones(n + mc, dt), jnp.ones(n, dt)
+    for _ in range(iters):
+        nrm = jnp.max(M * t[None, :], 1)
+        nt = t * jnp.concatenate([jnp.maximum(nrm[:n], Eb), nrm[n:]])
+        nb = Eb * t[:n]
+        t, Eb = t / jnp.sqrt(_limit(nt)), Eb / jnp.sqrt(_limit(nb))
+    s = jnp.concatenate([t, Eb])
     D, E = s[:n], s[n:]
     col = jnp.max(jnp.abs(P) * D[:, None], 0) * D
     # Cost scaling on the curvature of P first (OSQP uses max(mean col, ‖q‖∞)): on WBC QPs

@@ -180,25 +180,33 @@ def _kkt_solve(fac, r, t):
 
 
 def _kkt_operator(Ps, As, Gs, Bs, rv, reg):
-    """The explicit inverse of the system of :func:`_kkt_factor`, ``(n + m_eq)²``: each
-    ADMM step is then one matrix-vector product (~0.3 µs at n = 68 on CPU instead of ~5 µs
-    for the triangular solves, and a plain batched GEMV on GPU). ``K0⁻¹ = L⁻ᵀ L⁻¹`` from
-    one triangular inversion (cheaper than two solves against the identity)."""
+    """The explicit inverse of the system of :func:`_kkt_factor`, ``(n + m_eq)²``, and
+    the system itself (for the refinement step): each ADMM step is then one
+    matrix-vector product (~0.3 µs at n = 68 on CPU instead of ~5 µs for the triangular
+    solves, and a plain batched GEMV on GPU) plus one per refinement step.
+
+    ``K0⁻¹ = L⁻ᵀ L⁻¹`` from one triangular inversion (cheaper than two solves against the
+    identity)."""
     me, mi = As.shape[0], Gs.shape[0]
     n = Ps.shape[0]
     dt = Ps.dtype
     rg, rb = rv[me : me + mi], rv[me + mi :]
-    K0 = Ps + reg * jnp.eye(n, dtype=dt) + Gs.T @ (rg[:, None] * Gs) + jnp.diag(rb * Bs * Bs)
-    Linv = jsl.solve_triangular(jnp.linalg.cholesky(K0), jnp.eye(n, dtype=dt), lower=True)
+    K0 = Ps + jnp.diag(reg + rb * Bs * Bs)
+    if mi:
+        K0 = K0 + Gs.T @ (rg[:, None] * Gs)
+    L = jnp.linalg.cholesky(K0)
+    Linv = jax.lax.linalg.triangular_solve(L, jnp.eye(n, dtype=dt), left_side=True, lower=True)
     K0inv = Linv.T @ Linv
     if me == 0:
-        return K0inv
+        return K0inv, K0
     W = K0inv @ As.T
     S = jnp.diag(1.0 / rv[:me]) + As @ W
     Sinv = jsl.cho_solve((jnp.linalg.cholesky(S), True), jnp.eye(me, dtype=dt))
     N = W @ Sinv
     M = K0inv - N @ W.T
-    return jnp.block([[M, N], [N.T, -Sinv]])
+    Kinv = jnp.block([[M, N], [N.T, -Sinv]])
+    Kfull = jnp.block([[K0, As.T], [As, -jnp.diag(1.0 / rv[:me])]])
+    return Kinv, Kfull
 
 
 # ----------------------------------------------------------------------------- core
@@ -259,7 +267,10 @@ def _solve_core(s: _Settings, P, q, A, b, G, h, lb, ub, x0, y0, rho0, prm):
         return jnp.where(is_eq, _RHO_EQ_SCALE * rho, jnp.where(is_free, _RHO_MIN, rho))
 
     kkt = functools.partial(_kkt_factor, Ps, As, Gs, Bs)
-    kop = functools.partial(_kkt_operator, Ps, As, Gs, Bs)
+
+    def kop(rv, reg):
+        Kinv, Kfull = _kkt_operator(Ps, As, Gs, Bs, rv, reg)
+        return Kinv, (Kfull if s.refine else None)  # no refinement: nothing to carry
 
     # ---- warm start (unscaled -> scaled); ignored when not finite
     max_iter, tol, eps_inf, rho_default, sigma, alpha = (prm[i] for i in range(6))
@@ -279,13 +290,12 @@ def _solve_core(s: _Settings, P, q, A, b, G, h, lb, ub, x0, y0, rho0, prm):
         r0 = sigma * x - qs + CbT(rb * z[me:] - y[me:])
         t = bs - y[:me] / rv[:me]
         rhs = jnp.concatenate([r0, t])
-        v = Kop @ rhs
+        Kinv, Kfull = Kop
+        v = Kinv @ rhs
         for _ in range(s.refine):
             # Iterative refinement on the un-inverted system: the explicit inverse is
             # accurate to ~cond(K0)·eps only, which sets float32's attainable tolerance.
-            vx, vm = v[:n], v[n:]
-            Kv0 = Ps @ vx + sigma * vx + CbT(rb * Cbf(vx)) + As.T @ vm
-            v = v + Kop @ (rhs - jnp.concatenate([Kv0, As @ vx - vm / rv[:me]]))
+            v = v + Kinv @ (rhs - Kfull @ v)
         xt, mu = v[:n], v[n:]
         x_new = alpha * xt + (1.0 - alpha) * x
         y_eq = y[:me] + alpha * (mu - y[:me])
@@ -606,8 +616,10 @@ def _solve_jit_impl(s, P, q, A, b, G, h, lb, ub, init, numeric):
     # few WBC problems diverge in float32; 1e-4 solves all 64 of the benchmark set).
     default_sigma = 1e-6 if dt == jnp.float64 else 1e-4
     numeric = tuple(default_sigma if v is None else v for v in numeric)
-    if s.refine < 0:  # default: one refinement step in float32 (see _solve_core.step)
-        s = s._replace(refine=0 if dt == jnp.float64 else 1)
+    if s.refine < 0:  # default: one refinement step (see _solve_core.step)
+        # float64 needs it too: with P = 0 and σ = 1e-6 the explicit inverse alone left an
+        # equality-determined LP 5e-9 off at tol 1e-9 for 20000 steps (40 with one step).
+        s = s._replace(refine=1)
     prm = jnp.stack([cast(v) for v in numeric])
     if init is None:
         x0, y0, rho0 = jnp.zeros(n, dt), jnp.zeros(me + mi + n, dt), prm[3]
@@ -687,8 +699,9 @@ def solve(
         fixed_iterations: run exactly ``max_iter`` ADMM steps (static, unrolled between
             the ρ stages) with no convergence test inside the loop, for batched GPU use;
             ``status``/``converged`` are then those of the last iterate.
-        refine: iterative-refinement steps per ADMM step (default: 1 in float32, 0 in
-            float64); float32 without it reaches about 1e-4 relative on WBC QPs, not 1e-5.
+        refine: iterative-refinement steps per ADMM step (default 1, any dtype): float32
+            without it reaches about 1e-4 relative on WBC QPs, not 1e-5, and float64
+            without it can stall just above a 1e-9 tolerance on LPs.
 
     Returns:
         A :class:`QPSolution`. Invalid data (NaN anywhere, Inf in ``P, q, A, b, G``)
