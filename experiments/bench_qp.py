@@ -106,15 +106,11 @@ def main(argv=None) -> int:
     # ---- problems: real Atlas WBC QPs (now, next tick) and random WBC-like ones
     t = time.perf_counter()
     n_real = 0 if args.no_real else (args.real or (1024 if gpu else 64))
-    real, real_error = None, None
+    real = None
     if n_real:
-        try:
-            now, nxt_r = atlas_wbc_problems(n_real, seed=0)
-            split = lambda d: [QPData(*[a[i] for a in d]) for i in range(n_real)]
-            real = (split(now), split(nxt_r))
-        except Exception as e:  # the controller is developed in parallel: keep the bench
-            real_error = f"{type(e).__name__}: {e}"
-            print(f"real WBC QPs unavailable ({real_error}); random ones only", flush=True)
+        now, nxt_r = atlas_wbc_problems(n_real, seed=0)
+        split = lambda d: [QPData(*[a[i] for a in d]) for i in range(n_real)]
+        real = (split(now), split(nxt_r))
     real_build_s = time.perf_counter() - t
     rng = np.random.default_rng(0)
     synth0 = [wbc_problem(rng, n_eq_extra=6) for _ in range(64)]
@@ -408,7 +404,6 @@ def main(argv=None) -> int:
         "settings": opts,
         "fixed_settings": fixed_opts,
         "real_wbc": real_wbc,
-        "real_wbc_error": real_error,
         "batches": rows,
         "best_warm_solves_per_s": best,
         "latency_batch1": lat,

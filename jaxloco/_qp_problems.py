@@ -12,9 +12,7 @@ NumPy arrays (nothing here is meant to run under ``jit``).
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-import inspect
 from typing import NamedTuple
 
 import numpy as np
@@ -152,22 +150,17 @@ def random_qp(
 @functools.cache
 def _atlas_builder():
     import jax
+    from mujoco import mjx
 
     from jaxloco import robot as rb
     from jaxloco.control.balance import StandingController
 
     robot = rb.load("atlas")
-    fields = {f.name for f in dataclasses.fields(StandingController)}
     # Rigid-body terms recomputed from (qpos, qvel): no MJX forward pass needed here.
-    ctl = StandingController(robot, **({"reuse_data": False} if "reuse_data" in fields else {}))
+    ctl = StandingController(robot, reuse_data=False)
     params = ctl.default_params()
-    if len(inspect.signature(ctl.build_qp).parameters) == 3:  # build_qp(params, q, v)
-        one = lambda q, v: ctl.build_qp(params, q, v)[0]
-    else:  # build_qp(params, data)
-        from mujoco import mjx
-
-        d0 = mjx.make_data(robot.model)
-        one = lambda q, v: ctl.build_qp(params, d0.replace(qpos=q, qvel=v))[0]
+    d0 = mjx.make_data(robot.model)
+    one = lambda q, v: ctl.build_qp(params, d0.replace(qpos=q, qvel=v))[0]
     return robot, jax.jit(jax.vmap(one))
 
 

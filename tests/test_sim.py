@@ -215,6 +215,7 @@ def test_bad_inputs():
         out=None,
         seed=0,
         solver="newton",
+        formulation="condensed",
         max_iter=10,
         impl="jax",
         log_every=10,

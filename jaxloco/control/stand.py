@@ -304,8 +304,7 @@ def run(args) -> int:
         raise ValueError(f"--duration must be > 0; got {args.duration}")
     if args.push_force < 0 or args.push_duration < 0:
         raise ValueError("--push-force and --push-duration must be >= 0")
-    max_iter = getattr(args, "max_iter", None)
-    formulation = getattr(args, "formulation", "condensed")
+    max_iter, formulation = args.max_iter, args.formulation
     if max_iter is None:
         max_iter = 8 if args.solver == "newton" else 100
     if args.log_every < 1 or max_iter < 1:
