@@ -269,6 +269,7 @@ def tick_latency(robot, name, ctl, n_ticks: int, push_force=150.0, scan_ticks=20
     post = jax.jit(post).lower(d, ctrl, jnp.bool_(False)).compile()
     times, iters = [], []
     for k in range(n_ticks):
+        jax.block_until_ready(d)  # the previous tick's simulation is not part of this tick
         t = time.perf_counter()
         state, ctrl = tick(params, state, d)
         ctrl.block_until_ready()
@@ -316,12 +317,20 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=None, help="closed-loop ticks per run")
     p.add_argument("--budget-s", type=float, default=170.0, help="start no item after this")
     p.add_argument(
+        "--parts",
+        default="closed_loop,qp,latency",
+        help="comma-separated subset of closed_loop,qp,latency",
+    )
+    p.add_argument(
         "--tick-latency",
         choices=("auto", "on", "off"),
         default="auto",
         help="single-world tick latency (auto: CPU only)",
     )
     args = p.parse_args(argv)
+    parts = set(args.parts.split(","))
+    if not parts <= {"closed_loop", "qp", "latency"}:
+        p.error(f"--parts: unknown {sorted(parts - {'closed_loop', 'qp', 'latency'})}")
     t_start = time.perf_counter()
     gpu = jax.default_backend() == "gpu"
     if args.batches:
@@ -372,7 +381,7 @@ def main(argv=None) -> int:
         save()
         return out
 
-    for b in batches:
+    for b in batches if "closed_loop" in parts else ():
         row = attempt(
             f"closed loop newton batch {b}",
             lambda b=b: closed_loop(robot, "newton", ctls["newton"], b, steps),
@@ -415,10 +424,12 @@ def main(argv=None) -> int:
         budget = lambda: time.perf_counter() - t_start <= args.budget_s  # noqa: E731
         return qp_compare(robot, qps, robot.nv, keep_going=budget)
 
-    result["qp_compare"] = attempt("QP comparison", qp_stage) or {}
-    save()
+    if "qp" in parts:
+        result["qp_compare"] = attempt("QP comparison", qp_stage) or {}
+        save()
 
-    if args.tick_latency == "on" or (args.tick_latency == "auto" and not gpu):
+    latency = args.tick_latency == "on" or (args.tick_latency == "auto" and not gpu)
+    if latency and "latency" in parts:
         for name in ("newton", "newton_recompute", "full_jaxloco"):
             r = attempt(
                 f"tick latency {name}", lambda n=name: tick_latency(robot, n, ctls[n], n_ticks)
