@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
 
-.PHONY: demo test test-slow test-all bench lint format venv clean
+.PHONY: demo test test-slow test-all bench lint format venv clean gpu-wheels warp-parts
 
 venv: $(STAMP)
 
@@ -38,6 +38,21 @@ lint: $(STAMP)
 format: $(STAMP)
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
+
+# Wheels for the GPU machine (cp312, no network there): see README "GPU".
+GPU_WHEELS := mujoco==3.17.0 mujoco-mjx==3.17.0 brax==0.14.2 gymnasium==1.4.0 jaxopt==0.8.5 \
+	qpax==0.1.4 glfw==2.11.1 pyopengl==3.1.10 trimesh==5.2.4 ml_collections==1.1.0 \
+	tensorboardx==2.6.5 cloudpickle==3.1.3 farama-notifications==0.0.6 flask==3.1.3 \
+	flask-cors==6.0.5 websockets==17.4 pytest==9.2.0 pluggy==1.7.0 iniconfig==2.3.1
+PIP_CP312 := -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
+	--platform manylinux_2_28_x86_64
+
+gpu-wheels: $(STAMP)
+	$(PY) $(PIP_CP312) -d .whl $(GPU_WHEELS)
+
+warp-parts: $(STAMP)
+	$(PY) $(PIP_CP312) -d .warp-dl warp-lang==1.19.0
+	bash experiments/gpu_stage_warp.sh pack .warp-dl/warp_lang-1.19.0-*.whl
 
 clean:
 	rm -rf $(VENV) .jax_cache results

@@ -8,7 +8,7 @@ Measures (float32, the backend JAX picks: CPU here, GPU on the device machine):
 2. ``step``: plain ``mjx.step`` throughput (steps/s) of Atlas at batch 1 ... 16384 with MJX's
    JAX implementation, side by side with MJX's own humanoid test model
    (``mujoco/mjx/test_data/humanoid/humanoid.xml``), and with the Warp implementation where
-   ``mujoco_warp`` imports.
+   ``warp-lang`` imports (MJX bundles MuJoCo Warp).
 3. ``variants``: Atlas steps/s at one batch for solver settings (iterations, ls_iterations,
    cone, eulerdamp) and for the model without arm collisions.
 
@@ -98,6 +98,10 @@ def bench_quantities(robot, batches, deadline, skipped):
     return out
 
 
+WARP_CONTACTS = 32  # per world, in the contact buffer MuJoCo Warp shares across worlds
+WARP_NJMAX = 256  # constraint rows per world
+
+
 def _step_fn(m: mjx.Model, n_steps: int):
     def rollout(d):
         def body(d, _):
@@ -115,12 +119,22 @@ def _init_data(mj_model: mujoco.MjModel, m: mjx.Model, batch: int, key_name: str
         qpos = mj_model.key(key_name).qpos.copy()
     rng = np.random.default_rng(batch)
     qvel = 0.01 * rng.standard_normal((batch, mj_model.nv))
-    d = mjx.make_data(m, impl=impl) if impl != "jax" else mjx.make_data(m)
+    if impl == "jax":
+        d = mjx.make_data(m)
 
-    def one(qv):
-        return d.replace(qpos=jnp.asarray(qpos, d.qpos.dtype), qvel=qv.astype(d.qvel.dtype))
+        def one(qv):
+            return d.replace(qpos=jnp.asarray(qpos, d.qpos.dtype), qvel=qv.astype(d.qvel.dtype))
 
-    return jax.vmap(one)(jnp.asarray(qvel))
+        return jax.vmap(one)(jnp.asarray(qvel))
+    # Warp: buffers shared by all worlds (contacts) are sized for the batch; a vmapped
+    # forward keeps them unbatched (as MJX's own Warp tests build batches).
+    d = mjx.make_data(mj_model, impl="warp", naconmax=WARP_CONTACTS * batch, njmax=WARP_NJMAX)
+
+    def one_warp(qv):
+        dd = d.replace(qpos=jnp.asarray(qpos, d.qpos.dtype), qvel=qv.astype(d.qvel.dtype))
+        return mjx.forward(m, dd)
+
+    return jax.jit(jax.vmap(one_warp))(jnp.asarray(qvel))
 
 
 def bench_step(mj_model, key_name, batch, n_steps, impl="jax"):
@@ -371,7 +385,7 @@ def main(argv=None) -> int:
 
     # 7. Warp implementation (GPU, not differentiable), where it imports
     try:
-        import mujoco_warp  # noqa: F401
+        from mujoco.mjx.third_party import mujoco_warp  # noqa: F401  (needs warp-lang)
 
         warp_ok = gpu and "warp" in parts
     except Exception as e:  # noqa: BLE001 - any import failure means "not available"
@@ -379,16 +393,22 @@ def main(argv=None) -> int:
         result["warp_unavailable"] = f"{type(e).__name__}: {e}"
     steps_warp = {"atlas": [], "humanoid": []}
     if warp_ok:
-        for name, mj_model, key in (("atlas", atlas_mj, "stand"), ("humanoid", humanoid_mj, None)):
-            if mj_model is None or time.perf_counter() > deadline:
-                skipped.append(f"warp {name}")
-                continue
-            try:
-                r = bench_step(mj_model, key, var_batch, n_steps, impl="warp")
-                steps_warp[name].append(r)
-                print(f"warp {name}: {r['steps_per_s']:.3g} steps/s")
-            except Exception as e:  # noqa: BLE001 - record and go on
-                steps_warp[name].append({"error": f"{type(e).__name__}: {e}"})
+        warp_batches = sorted({var_batch, max(step_batches)})
+        for b in warp_batches:
+            for name, mj_model, key in (
+                ("atlas", atlas_mj, "stand"),
+                ("humanoid", humanoid_mj, None),
+            ):
+                if mj_model is None or time.perf_counter() > deadline:
+                    skipped.append(f"warp {name} batch {b}")
+                    continue
+                try:
+                    r = bench_step(mj_model, key, b, n_steps, impl="warp")
+                    steps_warp[name].append(r)
+                    print(f"warp {name} batch {b}: {r['steps_per_s']:.3g} steps/s")
+                except Exception as e:  # noqa: BLE001 - record and go on
+                    steps_warp[name].append({"batch": b, "error": f"{type(e).__name__}: {e}"})
+                    print(f"warp {name} batch {b}: {type(e).__name__}: {e}")
     result["step_warp"] = steps_warp
     result["parts"] = sorted(parts)
     result["skipped"] = skipped

@@ -35,6 +35,7 @@ Writes the JSON and a PNG (steps/s vs batch) next to it.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import platform
 import sys
@@ -88,10 +89,11 @@ def _pushes(batch: int, dt):
     return sim.Disturbances.pulse(jnp.asarray(force, dt), 0.02, 0.1)
 
 
-def closed_loop(robot, name, ctl, batch: int, steps: int) -> dict:
+def closed_loop(robot, name, ctl, batch: int, steps: int, impl: str = "jax") -> dict:
     """Closed-loop controlled steps/s at ``batch`` worlds; one compile, timed apart."""
-    fn = sim.make_simulator(robot, ctl, steps)
-    d0 = sim.initial_data(robot, batch)
+    fn = sim.make_simulator(robot, ctl, steps, impl=impl)
+    model = None if impl == "jax" else sim.sim_model(robot, impl)
+    d0 = sim.initial_data(robot, batch, model=model)
     params = sim.batch_params(ctl.default_params(), batch)
     push = _pushes(batch, d0.qvel.dtype)
     t = time.perf_counter()
@@ -102,6 +104,7 @@ def closed_loop(robot, name, ctl, batch: int, steps: int) -> dict:
     s = jax.device_get(res.summary)
     return {
         "controller": name,
+        "impl": impl,
         "solver": ctl.solver,
         "formulation": ctl.formulation,
         "qp_max_iter": ctl.max_iter,
@@ -318,8 +321,8 @@ def main(argv=None) -> int:
     p.add_argument("--budget-s", type=float, default=170.0, help="start no item after this")
     p.add_argument(
         "--parts",
-        default="closed_loop,qp,latency",
-        help="comma-separated subset of closed_loop,qp,latency",
+        default="closed_loop,qp,latency,warp",
+        help="comma-separated subset of closed_loop,qp,latency,warp (warp: GPU with warp-lang)",
     )
     p.add_argument(
         "--tick-latency",
@@ -329,8 +332,9 @@ def main(argv=None) -> int:
     )
     args = p.parse_args(argv)
     parts = set(args.parts.split(","))
-    if not parts <= {"closed_loop", "qp", "latency"}:
-        p.error(f"--parts: unknown {sorted(parts - {'closed_loop', 'qp', 'latency'})}")
+    known = {"closed_loop", "qp", "latency", "warp"}
+    if not parts <= known:
+        p.error(f"--parts: unknown {sorted(parts - known)}")
     t_start = time.perf_counter()
     gpu = jax.default_backend() == "gpu"
     if args.batches:
@@ -356,6 +360,7 @@ def main(argv=None) -> int:
         "closed_loop": [],
         "sim_control_split": [],
         "closed_loop_solvers": [],
+        "closed_loop_warp": [],
         "qp_compare": {},
         "tick_latency": [],
         "skipped": [],
@@ -419,6 +424,20 @@ def main(argv=None) -> int:
                     result["closed_loop_solvers"].append(r)
                     save()
 
+    if "warp" in parts and gpu and importlib.util.find_spec("warp") is not None:
+        # MJX's Warp implementation can only be driven by a self-contained controller.
+        for b in batches:
+            for impl in ("warp", "jax"):
+                r = attempt(
+                    f"closed loop newton_recompute {impl} batch {b}",
+                    lambda b=b, i=impl: closed_loop(
+                        robot, "newton_recompute", ctls["newton_recompute"], b, steps, impl=i
+                    ),
+                )
+                if r:
+                    result["closed_loop_warp"].append(r)
+                    save()
+
     def qp_stage():
         qps = wbc_problems(robot, qp_batch)
         budget = lambda: time.perf_counter() - t_start <= args.budget_s  # noqa: E731
@@ -438,7 +457,7 @@ def main(argv=None) -> int:
                 result["tick_latency"].append(r)
                 save()
 
-    rows = result["closed_loop"] + result["closed_loop_solvers"]
+    rows = result["closed_loop"] + result["closed_loop_solvers"] + result["closed_loop_warp"]
     best = max((r["controlled_steps_per_s"] for r in rows), default=None)
     lat = [r for r in result["tick_latency"] if r["controller"] == "newton"]
     result["best_controlled_steps_per_s"] = best
@@ -464,7 +483,7 @@ def _plot(result, path):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    rows = result["closed_loop"] + result["closed_loop_solvers"]
+    rows = result["closed_loop"] + result["closed_loop_solvers"] + result["closed_loop_warp"]
     for name in dict.fromkeys(r["controller"] for r in rows):
         r = sorted((x for x in rows if x["controller"] == name), key=lambda x: x["batch"])
         ax.loglog(

@@ -9,7 +9,7 @@ and any scheduled push (an external force on the pelvis), and finishes the MJX s
 (2 ms for Atlas, i.e. 500 Hz control as in the thesis). Ticks are a ``lax.scan``; worlds
 are ``vmap``-ped. MuJoCo's JAX implementation (differentiable) is the default;
 ``impl="warp"`` uses MJX's Warp implementation (faster, not differentiable; needs the
-``mujoco_warp`` package, which is not installed here, and a controller with
+``warp-lang`` package, which is not installed here, and a controller with
 ``reuse_data=False``).
 
 Logs are recorded every ``log_every`` ticks on request (:class:`SimLog`); per-world
@@ -154,6 +154,8 @@ def initial_data(robot: rb.Robot, batch: int, q=None, v=None, model: mjx.Model |
             dc.qvel[:] = np.asarray(v, float)
         mujoco.mj_forward(mj, dc)
         d = mjx.put_data(mj, dc, impl="jax")
+    elif model.impl == mjx.Impl.WARP:
+        return _warp_initial_data(robot, model, batch, q, v)
     else:
         d = mjx.make_data(model).replace(qpos=jnp.asarray(q))
         if v is not None:
@@ -162,17 +164,42 @@ def initial_data(robot: rb.Robot, batch: int, q=None, v=None, model: mjx.Model |
     return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (batch, *x.shape)), d)
 
 
+# Warp buffers are shared by all worlds: contacts across the batch, constraint rows per world.
+WARP_CONTACTS_PER_WORLD = 16
+WARP_NJMAX = 128
+
+
+def _warp_initial_data(robot, model, batch, q, v):
+    """Batched Warp data: a vmapped ``mjx.forward`` of one template, so the buffers that
+    MuJoCo Warp shares across worlds keep their unbatched shapes."""
+    template = mjx.make_data(
+        robot.mj_model,
+        impl="warp",
+        naconmax=WARP_CONTACTS_PER_WORLD * batch,
+        njmax=WARP_NJMAX,
+    )
+    qpos = jnp.asarray(q, template.qpos.dtype)
+    qvel = template.qvel if v is None else jnp.asarray(v, template.qvel.dtype)
+
+    def one(_):
+        return mjx.forward(model, template.replace(qpos=qpos, qvel=qvel))
+
+    return jax.jit(jax.vmap(one))(jnp.arange(batch))
+
+
 def sim_model(robot: rb.Robot, impl: str = "jax") -> mjx.Model:
     """The simulation model for an implementation (``"jax"``: the robot's own)."""
     if impl not in IMPLS:
         raise ValueError(f"impl must be one of {IMPLS}; got {impl!r}")
     if impl == "jax":
         return robot.model
-    if importlib.util.find_spec("mujoco_warp") is None or importlib.util.find_spec("warp") is None:
+    if importlib.util.find_spec("warp") is None:
         raise ValueError(
-            "impl='warp' needs the mujoco_warp and warp packages (MJX's Warp implementation, "
-            "GPU only), which are not installed; use impl='jax'"
+            "impl='warp' needs the warp-lang package (MJX bundles MuJoCo Warp but not Warp "
+            "itself; GPU only), which is not installed; use impl='jax'"
         )
+    if jax.default_backend() != "gpu":
+        raise ValueError("impl='warp' runs on a CUDA GPU only; use impl='jax' here")
     return mjx.put_model(robot.mj_model, impl="warp")
 
 
@@ -378,7 +405,9 @@ def simulate(
       disturbances: optional :class:`Disturbances` with batch ``B`` (pelvis pushes).
       params: controller parameters with a leading batch axis ``B`` (default: the
         controller's defaults for every world, see :func:`batch_params`).
-      impl: ``"jax"`` (default, differentiable) or ``"warp"`` (needs ``mujoco_warp``).
+      impl: ``"jax"`` (default, differentiable) or ``"warp"`` (needs ``warp-lang``, GPU;
+        then ``initial_data`` comes from :func:`initial_data` with
+        ``model=sim_model(robot, "warp")``).
       log_every: record a :class:`SimLog` entry every this many ticks (0: no log);
         must divide ``steps``.
 

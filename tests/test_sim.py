@@ -199,7 +199,7 @@ def test_bad_inputs():
     np.testing.assert_allclose(
         sim.Disturbances.pulse(jnp.ones((2, 3)), 0.0, 0.5).impulse(), np.sqrt(3) * 0.5, rtol=1e-6
     )
-    with pytest.raises(ValueError, match="mujoco_warp"):
+    with pytest.raises(ValueError, match="warp-lang|CUDA GPU"):
         sim.sim_model(robot, "warp")
     with pytest.raises(ValueError):
         sim.sim_model(robot, "cuda")

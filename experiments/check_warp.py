@@ -1,0 +1,117 @@
+"""Check MJX's Warp implementation against its JAX implementation on Atlas (GPU only).
+
+Two comparisons, written to JSON:
+
+1. ``step``: open-loop ``mjx.step`` from the ``stand`` keyframe (zero torques, small random
+   velocities) for a batch of worlds; the largest ``qpos`` difference after each horizon.
+2. ``closed_loop``: the standing controller (``reuse_data=False``, the only kind Warp can
+   drive) with pelvis pushes, simulated with ``impl="jax"`` and ``impl="warp"``; fall
+   flags, CoM errors and the final CoM difference per world.
+
+Usage (on the device machine, with warp-lang installed)::
+
+    python experiments/check_warp.py --out results/check_warp.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from jaxloco import robot as rb  # noqa: E402
+from jaxloco import sim  # noqa: E402
+from jaxloco.control.balance import StandingController  # noqa: E402
+
+
+def step_agreement(robot, batch: int, horizons=(10, 50, 250)) -> list[dict]:
+    """Largest |qpos_warp - qpos_jax| after each horizon of open-loop steps."""
+    rng = np.random.default_rng(0)
+    v = jnp.asarray(0.05 * rng.standard_normal((batch, robot.nv)), jnp.float32)
+    mw = sim.sim_model(robot, "warp")
+    dj = sim.initial_data(robot, batch).replace(qvel=v)
+    dw = sim.initial_data(robot, batch, model=mw).replace(qvel=v)
+
+    def run(m, n):
+        def f(d):
+            body = lambda d, _: (jax.vmap(lambda x: mjx.step(m, x))(d), None)  # noqa: E731
+            return jax.lax.scan(body, d, None, length=n)[0]
+
+        return jax.jit(f)
+
+    rows = []
+    for n in horizons:
+        qj = np.asarray(run(robot.model, n)(dj).qpos)
+        qw = np.asarray(run(mw, n)(dw).qpos)
+        rows.append(
+            {
+                "steps": n,
+                "max_abs_qpos_diff": float(np.max(np.abs(qw - qj))),
+                "max_pelvis_z_diff_m": float(np.max(np.abs(qw[:, 2] - qj[:, 2]))),
+                "finite": bool(np.isfinite(qw).all()),
+            }
+        )
+    return rows
+
+
+def closed_loop_agreement(robot, batch: int, steps: int) -> dict:
+    """The standing controller under both implementations, same pushes."""
+    ctl = StandingController(robot, reuse_data=False)
+    rng = np.random.default_rng(1)
+    force = np.zeros((batch, 3))
+    force[:, :2] = rng.normal(size=(batch, 2)) * 60.0
+    push = sim.Disturbances.pulse(jnp.asarray(force, jnp.float32), 0.1, 0.1)
+    out = {"batch": batch, "steps": steps}
+    coms = {}
+    for impl in ("jax", "warp"):
+        model = None if impl == "jax" else sim.sim_model(robot, "warp")
+        d0 = sim.initial_data(robot, batch, model=model)
+        t = time.perf_counter()
+        res = jax.block_until_ready(sim.simulate(robot, ctl, d0, steps, push, impl=impl))
+        s = jax.device_get(res.summary)
+        coms[impl] = np.asarray(res.controller_state.info.com)
+        out[impl] = {
+            "first_call_s": time.perf_counter() - t,
+            "fall_rate": float(np.mean(s.fell)),
+            "max_com_error_m": float(np.max(s.max_com_error)),
+            "qp_nonconverged": int(np.sum(s.qp_nonconverged)),
+            "finite": bool(np.isfinite(coms[impl]).all()),
+        }
+    out["max_final_com_diff_m"] = float(np.max(np.abs(coms["warp"] - coms["jax"])))
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, default=ROOT / "results/check_warp.json")
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--steps", type=int, default=500, help="closed-loop ticks (2 ms each)")
+    args = p.parse_args(argv)
+    if jax.default_backend() != "gpu":
+        print("check_warp needs a CUDA GPU", file=sys.stderr)
+        return 2
+    robot = rb.load("atlas")
+    dev = jax.devices()[0]
+    result = {"device": f"{jax.default_backend()}: {dev.device_kind}", "jax": jax.__version__}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    result["step"] = step_agreement(robot, args.batch)
+    args.out.write_text(json.dumps(result, indent=2))
+    print(json.dumps(result["step"]))
+    result["closed_loop"] = closed_loop_agreement(robot, args.batch, args.steps)
+    args.out.write_text(json.dumps(result, indent=2))
+    print(json.dumps(result["closed_loop"]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
