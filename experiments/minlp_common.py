@@ -110,11 +110,12 @@ def run_case(
     return rec
 
 
-def write(name: str, payload: dict, markdown: str) -> None:
+def write(name: str, payload: dict, markdown: str, quiet: bool = False) -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{name}.json").write_text(json.dumps(payload, indent=1))
     (RESULTS / f"{name}.md").write_text(markdown)
-    print(markdown)
+    if not quiet:
+        print(markdown)
 
 
 def fmt_time(rec: dict) -> str:

@@ -28,6 +28,38 @@ THESIS = {  # Table 5.3 (seconds; None = time limit 1800 s)
 }
 
 
+def _write(args, rows: list, quiet: bool = False) -> None:
+    md = [
+        "# Table 5.3: time to first feasible point",
+        "",
+        f"Machine: {machine()['note']}. Time limit {args.time_limit:.0f} CPU s per solve.",
+        "Fixed timing uses the durations of the first verified variable-timing plan, in the "
+        f"order of the configs ({', '.join(args.configs)}).",
+        "",
+        "| solver/config | scenario | timing | thesis (s) | here (s) | first-feasible heuristic |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        kind = "ipopt" if r["config"] == "ipopt" else "scip"
+        th = THESIS.get((kind, r["scenario"], r["timing"]), "")
+        th = "time limit (1800)" if th is None else th
+        here = fmt_time(r) if "wall_s" in r else r["status"]
+        heur = r.get("first_feasible_heuristic") or ""
+        md.append(f"| {r['config']} | {r['scenario']} | {r['timing']} | {th} | {here} | {heur} |")
+    write(
+        args.name,
+        {
+            "machine": machine(),
+            "time_limit_s": args.time_limit,
+            "complete": not quiet,
+            "rows": rows,
+            "thesis": {"|".join(k): v for k, v in THESIS.items()},
+        },
+        "\n".join(md) + "\n",
+        quiet=quiet,
+    )
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--time-limit", type=float, default=400.0, help="CPU s per solve")
@@ -41,7 +73,7 @@ def main(argv=None) -> int:
     configs = list(args.configs) + ([] if args.no_ipopt else ["ipopt"])
     rows = []
     for scenario in args.scenarios:
-        durations = None  # from the first verified variable-timing SCIP solution
+        durations = None  # from the first verified variable-timing plan (config order)
         for config in configs:
             rec = run_case(
                 scenario,
@@ -52,6 +84,7 @@ def main(argv=None) -> int:
             )
             rows.append(rec)
             print(rec["scenario"], rec["timing"], config, fmt_time(rec), flush=True)
+            _write(args, rows, quiet=True)
             if durations is None and rec.get("verified") and config != "ipopt":
                 durations = rec["durations"]
         for config in configs:
@@ -77,32 +110,8 @@ def main(argv=None) -> int:
             )
             rows.append(rec)
             print(rec["scenario"], rec["timing"], config, fmt_time(rec), flush=True)
-    md = [
-        "# Table 5.3: time to first feasible point",
-        "",
-        f"Machine: {machine()['note']}. Time limit {args.time_limit:.0f} CPU s per solve.",
-        "Fixed timing uses the durations of the first verified variable-timing SCIP plan.",
-        "",
-        "| solver/config | scenario | timing | thesis (s) | here (s) | first-feasible heuristic |",
-        "|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        kind = "ipopt" if r["config"] == "ipopt" else "scip"
-        th = THESIS.get((kind, r["scenario"], r["timing"]), "")
-        th = "time limit (1800)" if th is None else th
-        here = fmt_time(r) if "wall_s" in r else r["status"]
-        heur = r.get("first_feasible_heuristic") or ""
-        md.append(f"| {r['config']} | {r['scenario']} | {r['timing']} | {th} | {here} | {heur} |")
-    write(
-        args.name,
-        {
-            "machine": machine(),
-            "time_limit_s": args.time_limit,
-            "rows": rows,
-            "thesis": {"|".join(k): v for k, v in THESIS.items()},
-        },
-        "\n".join(md) + "\n",
-    )
+            _write(args, rows, quiet=True)
+    _write(args, rows)
     return 0
 
 

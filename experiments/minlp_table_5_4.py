@@ -23,30 +23,17 @@ THESIS = {
 }
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--time-limit", type=float, default=400.0, help="CPU s per solve")
-    ap.add_argument("--scenarios", nargs="+", default=["1", "2"])
-    ap.add_argument("--dx", nargs="+", type=float, default=[-2, -1, 0, 1, 2])
-    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    ap.add_argument("--config", default="scip-thesis")
-    ap.add_argument("--timing", default="variable")
-    ap.add_argument("--name", default="minlp_table_5_4")
-    args = ap.parse_args(argv)
-    rows = []
-    for scenario in args.scenarios:
-        for dx in args.dx:
-            for seed in args.seeds:
-                rec = run_case(
-                    scenario, args.timing, args.config, args.time_limit, dx_mm=dx, seed=seed
-                )
-                rows.append(rec)
-                print(scenario, dx, seed, fmt_time(rec), flush=True)
+def _write(args, rows: list, quiet: bool = False) -> None:
+    seeds_note = (
+        "seeds permute the order of equally ranked contact sequences (none: lexicographic)"
+        if args.config == "sequence"
+        else "SCIP permutation seeds (randomization/permutationseed)"
+    )
     md = [
         f"# Table 5.4: time to first feasible point vs Δx ({args.config}, {args.timing} timing)",
         "",
         f"Machine: {machine()['note']}. Time limit {args.time_limit:.0f} CPU s per solve; "
-        f"SCIP permutation seeds {args.seeds}.",
+        f"{seeds_note}: {args.seeds}.",
         "",
         "| scenario | Δx (mm) | thesis (s) | here, per seed (s) | solved | median (s) |",
         "|---|---|---|---|---|---|",
@@ -54,6 +41,8 @@ def main(argv=None) -> int:
     for scenario in args.scenarios:
         for dx in args.dx:
             rs = [r for r in rows if r["scenario"] == scenario and r["dx_mm"] == dx]
+            if not rs:
+                continue
             ok = [r["time_s"] for r in rs if r.get("found") and r.get("verified")]
             th = THESIS.get(scenario, {}).get(int(dx), "")
             th = "time limit (400)" if th is None else th
@@ -69,10 +58,42 @@ def main(argv=None) -> int:
             "config": args.config,
             "time_limit_s": args.time_limit,
             "seeds": args.seeds,
+            "seed_meaning": seeds_note,
+            "complete": not quiet,
             "rows": rows,
         },
         "\n".join(md) + "\n",
+        quiet=quiet,
     )
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--time-limit", type=float, default=400.0, help="CPU s per solve")
+    ap.add_argument("--scenarios", nargs="+", default=["1", "2"])
+    ap.add_argument("--dx", nargs="+", type=float, default=[-2, -1, 0, 1, 2])
+    ap.add_argument(
+        "--seeds",
+        nargs="+",
+        type=lambda x: None if x.lower() == "none" else int(x),
+        default=[0, 1, 2],
+        help="integers, or 'none' (no permutation / the deterministic order)",
+    )
+    ap.add_argument("--config", default="scip-thesis")
+    ap.add_argument("--timing", default="variable")
+    ap.add_argument("--name", default="minlp_table_5_4")
+    args = ap.parse_args(argv)
+    rows = []
+    for scenario in args.scenarios:
+        for dx in args.dx:
+            for seed in args.seeds:
+                rec = run_case(
+                    scenario, args.timing, args.config, args.time_limit, dx_mm=dx, seed=seed
+                )
+                rows.append(rec)
+                print(scenario, dx, seed, fmt_time(rec), flush=True)
+                _write(args, rows, quiet=True)  # partial results survive an interrupted run
+    _write(args, rows)
     return 0
 
 

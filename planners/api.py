@@ -27,7 +27,7 @@ def plan(
     seed: int | None = None,
     verbose: bool = False,
     check: bool = True,
-    strategy: str = "direct",
+    strategy: str = "sequence",
 ) -> dict:
     """Solve the MINLP of thesis 5.4 for a scenario and return a verified plan document.
 
@@ -39,11 +39,13 @@ def plan(
         profile: SCIP settings profile (``minlp.PROFILES``).
         formulation: "tight" or "thesis" (``minlp.build``).
         time_limit: SCIP time limit (CPU seconds).
-        seed: SCIP permutation seed (performance variability, 5.7.3).
+        seed: SCIP permutation seed (performance variability, 5.7.3); for ``"sequence"``,
+            the tie order of the candidate sequences (``None``: lexicographic).
         verbose: show SCIP's log.
         check: run :func:`verify` and raise if the plan violates a constraint.
-        strategy: "direct" (SCIP on the MINLP), "mccormick" (relaxation warm start) or
-            "sequence" (contact-sequence search, :mod:`jaxloco.planners.sequence`).
+        strategy: "sequence" (default: contact-sequence search,
+            :mod:`jaxloco.planners.sequence`), "direct" (SCIP on the MINLP, the thesis's
+            method) or "mccormick" (relaxation warm start).
 
     Returns:
         A ``jaxloco.plan/1`` document (dict), with ``verification`` holding the report.

@@ -24,7 +24,7 @@ def configure_parser(parser) -> None:
         help="displace the scenario's final region along x (mm), Table 5.4",
     )
     parser.add_argument(
-        "--time-limit", type=float, default=None, metavar="S", help="SCIP time limit (CPU seconds)"
+        "--time-limit", type=float, default=None, metavar="S", help="solver time limit (CPU s)"
     )
     parser.add_argument(
         "--profile",
@@ -36,11 +36,16 @@ def configure_parser(parser) -> None:
     parser.add_argument(
         "--strategy",
         choices=["direct", "mccormick", "sequence"],
-        default="direct",
-        help="SCIP on the MINLP (thesis), the McCormick-relaxation warm start, or the "
-        "contact-sequence search (Ipopt on fixed sequences, checked by SCIP)",
+        default="sequence",
+        help="contact-sequence search (default: Ipopt on fixed sequences, each plan checked "
+        "by SCIP), SCIP on the MINLP (the thesis's method) or the McCormick warm start",
     )
-    parser.add_argument("--seed", type=int, default=None, help="SCIP permutation seed")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="SCIP permutation seed; with --strategy sequence, the tie order of sequences",
+    )
     parser.add_argument(
         "--durations",
         type=str,

@@ -579,12 +579,12 @@ def solve_problem(
         from .sequence import solve_sequences
 
         try:
-            values, extra = solve_sequences(problem, time_limit, verbose=verbose)
+            values, extra = solve_sequences(problem, time_limit, verbose=verbose, seed=seed)
         except PlanningError as e:
             raise PlanningError(
                 f"no feasible plan for scenario {problem.scenario.name!r}: {e}"
             ) from None
-        settings = {"ipopt": extra.pop("ipopt_options")}
+        settings = {"ipopt": extra.pop("ipopt_options"), "sequence_order_seed": seed}
         time_first = extra.pop("time_s")
         heuristic = extra.pop("heuristic")
         extra = {"sequence_search": extra}

@@ -12,11 +12,12 @@ MINLP built by :func:`jaxloco.planners.minlp.build`:
    re-steps in the same region, :func:`candidate_sequences`).
 2. For each sequence, solve the continuous part of the MINLP with ``z`` fixed, written
    without the big-M disjunctions (only the assigned region's variables exist), with
-   Ipopt in three stages (:class:`SequenceNLP`): without the torque balance (5.3) from a
-   walking-like guess (a cheap kinematic filter); least squares on the torque-balance
-   residual under all other constraints, in segments stopped once the residual stalls
-   (zero residual = feasible; a positive one rejects the sequence,
-   :func:`least_squares_torque`); the full NLP from that point.
+   Ipopt in three stages: without the torque balance (5.3) from a walking-like guess (a
+   cheap kinematic filter); least squares on the torque-balance residual under all other
+   constraints, stopped once the residual stalls (zero residual = feasible; a positive
+   one rejects the sequence); the full NLP from that point. The NLP is built once per
+   problem with the sequence as parameters and bounds (:class:`ParametricSequenceNLP`,
+   the default), or once per sequence (:class:`SequenceNLP`).
 3. Map the NLP point back to every variable of the MINLP (the inactive regions' local
    variables are projected into their boxes), check it with SCIP's own feasibility check
    on the original model (``checkSol``) and return it.
@@ -56,8 +57,18 @@ TORQUE_RESIDUAL_MAX = 1e-6
 RESIDUAL_MAX_ITER = 300  # the feasible scenario-2 sequence needs ~170 iterations
 RESIDUAL_SEGMENT_ITER = 40  # iterations per segment of the least-squares stage
 RESIDUAL_STALL = 0.1  # a segment that lowers the residual by less than this has stalled
+# Parametric NLP: one Ipopt run, stopped from its iteration callback once the residual is
+# below TORQUE_RESIDUAL_MAX or fell by less than RESIDUAL_WINDOW_DROP over the last
+# RESIDUAL_WINDOW iterations. On scenario 2 the infeasible sequences stop after 36-54
+# iterations (80 with segments, whose restarts lose the barrier state); the feasible one
+# falls by 50-90 % per 10 iterations until it is below the threshold.
+RESIDUAL_WINDOW = 15
+RESIDUAL_WINDOW_DROP = 0.05
 KINEMATIC_MAX_ITER = 150  # kinematic stages that succeed take 5-40 iterations
-KINEMATIC_OPTIONS: dict = {}  # limited-memory Hessian here was 17 % slower overall
+# Most sequences reaching the kinematic stage are (locally) infeasible: Ipopt's
+# infeasibility mode detects that in about half the iterations (scenario 2: 5.1 s against
+# 7.3 s overall, same sequences accepted). A limited-memory Hessian was 17 % slower.
+KINEMATIC_OPTIONS: dict = {"expect_infeasible_problem": "yes"}
 # Relaxed CoP distance bounds (m) tried when the full NLP fails after the kinematic stage.
 # Off by default: on scenario 2 it rescued no sequence that the direct solve missed and
 # doubled the time spent on sequences that fail.
@@ -101,7 +112,7 @@ def _contact_tracks(n_p: int, k0, kf, n_e: int, step_ok, hops) -> list[tuple[int
 
 
 def candidate_sequences(
-    scenario, max_sequences: int | None = None, lp_filter: bool = True
+    scenario, max_sequences: int | None = None, lp_filter: bool = True, seed: int | None = None
 ) -> list[np.ndarray]:
     """Contact sequences ``(P, J)`` (region index or ``SWING``) that satisfy 5.4.5.
 
@@ -115,10 +126,13 @@ def candidate_sequences(
         max_sequences: keep only the first ones of the order.
         lp_filter: also drop sequences whose footholds fail the joint LP (cross-over rule
             included, :func:`footholds_feasible`); :func:`solve_sequences` does that lazily.
+        seed: ``None`` breaks ties of the order lexicographically; an integer breaks them
+            in a random order drawn from ``numpy.random.default_rng(seed)`` (the analogue of
+            SCIP's permutation seed, to measure how much the time depends on the tie order).
 
     Returns:
         The sequences, ordered by fewest swing pieces, then fewest re-steps in the same
-        region, then the latest swing piece, then lexicographically (deterministic).
+        region, then the latest swing piece, then the tie-break.
     """
     from .minlp import region_inf_distances
 
@@ -168,9 +182,14 @@ def candidate_sequences(
                     resteps += 1
         swing_pieces = [i for i in range(n_p) if np.any(s[i] == SWING)]
         last_swing = max(swing_pieces) if swing_pieces else 0
-        return (n_swing, resteps, last_swing, tuple(s.ravel()))
+        return (n_swing, resteps, last_swing)
 
-    seqs.sort(key=key)
+    if seed is None:
+        seqs.sort(key=lambda s: (key(s), tuple(s.ravel())))
+    else:
+        tie = np.random.default_rng(seed).permutation(len(seqs))
+        order = sorted(range(len(seqs)), key=lambda n: (key(seqs[n]), tie[n]))
+        seqs = [seqs[n] for n in order]
     return seqs[:max_sequences] if max_sequences else seqs
 
 
@@ -413,7 +432,251 @@ def _vertices_local(rg) -> np.ndarray:
     return _VERTS[key]
 
 
-class SequenceNLP:
+def _guess_footholds(sc, seq: np.ndarray, lateral: float = 0.15, footholds=None):
+    """Walking-like footholds of ``seq``: region centres shifted to the contact's side.
+
+    Returns ``(r, new)``: world footholds ``(P, J, 3)`` (one per stance segment, copied over
+    the segment; a swing piece holds its landing foothold) and ``new[i, j]``, the local
+    coordinates ``(2,)`` of each free foothold (``None`` where the foothold is inherited
+    or fixed by the initial condition). ``footholds`` (world ``(P, J, 3)``) overrides the
+    centres where given.
+    """
+    n_p, n_c = seq.shape
+    r = np.zeros((n_p, n_c, 3))
+    new = np.full((n_p, n_c), None, dtype=object)
+    d = sc.regions[sc.final_regions[0] or 0].translation - sc.com0
+    d[2] = 0
+    d /= max(np.linalg.norm(d), 1e-9)
+    lat = np.array([-d[1], d[0], 0.0])
+    for j, ct in enumerate(sc.contacts):
+        for i in range(n_p):
+            k = seq[i, j]
+            if i == 0 and ct.region is not None:
+                r[i, j] = ct.position
+                continue
+            if i > 0 and k != SWING:
+                r[i, j] = r[i - 1, j]
+                continue
+            k = k if k != SWING else seq[i + 1, j]
+            rg = sc.regions[k]
+            side = (ct.position - sc.com0) @ lat
+            target = rg.translation + np.sign(side) * lateral * lat
+            vl = _vertices_local(rg)
+            if footholds is not None:
+                loc = rg.to_local(footholds[i, j])[:2]
+            else:
+                loc = np.clip(rg.to_local(target)[:2], vl.min(0) + 0.01, vl.max(0) - 0.01)
+            new[i, j] = loc
+            r[i, j] = rg.to_world(loc)
+    return r, new
+
+
+def _walking_guess(problem, seq: np.ndarray, r: np.ndarray, height: float, dt0: float):
+    """CoM through the foothold midpoints (Catmull-Rom), forces shared by the stance feet.
+
+    Returns ``(dts (P,), com (P, 4, 3), fbar (P, J, 2, 3), cop_local (P, J, 2))``: the
+    durations, CoM control points, local-frame force control points (gravity plus the
+    guess's acceleration split evenly, normal part clamped at zero) and the local CoP,
+    at the foothold, for every stance contact (zeros elsewhere).
+    """
+    sc = problem.scenario
+    n_p, n_c = seq.shape
+    mid = r.mean(axis=1) + np.array([0, 0, height])
+    b = np.array([sc.com0] + [(mid[i] + mid[i + 1]) / 2 for i in range(n_p - 1)] + [mid[-1]])
+    if problem.timing == "variable":
+        dts = np.full(n_p, dt0)
+    else:
+        dts = np.array([float(x) for x in problem.dt])
+    t = np.concatenate([[0], np.cumsum(dts)])
+    vel = np.zeros_like(b)
+    for n in range(1, n_p):
+        vel[n] = (b[n + 1] - b[n - 1]) / (t[n + 1] - t[n - 1])
+    vel[0] = sc.comd0
+    com = np.zeros((n_p, 4, 3))
+    fbar = np.zeros((n_p, n_c, 2, 3))
+    cop = np.zeros((n_p, n_c, 2))
+    for i in range(n_p):
+        com[i] = [b[i], b[i] + vel[i] * dts[i] / 3, b[i + 1] - vel[i + 1] * dts[i] / 3, b[i + 1]]
+        ftot = bezier.derivative(bezier.derivative(com[i])) / dts[i] ** 2 - sc.gravity
+        st = [j for j in range(n_c) if seq[i, j] != SWING]
+        for j in st:
+            rg = sc.regions[seq[i, j]]
+            fbar[i, j] = (ftot / len(st)) @ rg.rotation
+            fbar[i, j, :, 2] = np.maximum(fbar[i, j, :, 2], 0.0)
+            cop[i, j] = rg.to_local(r[i, j])[:2]
+    return dts, com, fbar, cop
+
+
+def _ipopt_options(verbose: bool, time_limit, objective, max_iter, options) -> dict:
+    """CasADi ``nlpsol`` options of one stage (``IPOPT_OPTIONS`` plus the stage's own)."""
+    opts = {
+        "print_time": False,
+        "ipopt.print_level": 5 if verbose else 0,
+        "ipopt.sb": "yes",
+    } | {f"ipopt.{k}": v for k, v in IPOPT_OPTIONS.items()}
+    if time_limit is not None:
+        opts["ipopt.max_cpu_time"] = float(np.ceil(time_limit))
+    if objective == "torque_residual":
+        opts["ipopt.max_iter"] = RESIDUAL_MAX_ITER
+    if max_iter is not None:
+        opts["ipopt.max_iter"] = int(max_iter)
+    return opts | {f"ipopt.{k}": v for k, v in (options or {}).items()}
+
+
+def _run_ipopt(solver, x0, lbx, ubx, lbg, ubg, p=None) -> dict:
+    """One call of a CasADi Ipopt solver: point, status, iterations, CPU s, violation."""
+    t0 = time.process_time()
+    kw = {} if p is None else {"p": p}
+    res = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **kw)
+    cpu = time.process_time() - t0
+    xs = np.asarray(res["x"]).ravel()
+    gv = np.asarray(res["g"]).ravel()
+    viol = max(
+        np.max(np.maximum(lbg - gv, gv - ubg), initial=0.0),
+        np.max(np.maximum(lbx - xs, xs - ubx), initial=0.0),
+    )
+    st = solver.stats()
+    return {
+        "x": xs,
+        "objective": float(res["f"]),
+        "status": st["return_status"],
+        "iterations": int(st.get("iter_count", -1)),
+        "time_s": cpu,
+        "max_violation": float(viol),
+    }
+
+
+def _minlp_values(problem, seq, dt, cv, rv, pv, fv) -> dict:
+    """Values of every variable of the MINLP (``problem.model``) at a fixed-sequence point.
+
+    ``dt (P,)``, ``cv (P, 4, 3)``, ``rv (P, J, 3)``, ``pv (P, J, 4, 3)``, ``fv (P, J, 2, 3)``
+    are the NLP's world-frame values; the binaries come from ``seq``, the slack and
+    auxiliary variables are computed, and the inactive regions' local variables are
+    projected into their boxes.
+    """
+    prob, sc = problem, problem.scenario
+    n_p, n_c = seq.shape
+    n_e = len(sc.regions)
+    vals = {}
+
+    def put(sym_arr, num):
+        for idx in np.ndindex(*np.shape(sym_arr)):
+            v = sym_arr[idx]
+            if not isinstance(v, float | int):
+                vals[v.name] = float(num[idx])
+
+    if prob.timing == "variable":
+        put(prob.dt, dt)
+        put(prob.dtsq, dt * dt)
+    z = np.zeros(prob.z.shape)
+    for i in range(n_p):
+        for j in range(n_c):
+            if seq[i, j] != SWING:
+                z[i, j, seq[i, j]] = 1.0
+    put(prob.z, z)
+    put(prob.c, cv)
+    put(prob.r, rv)
+    put(prob.p, pv)
+    put(prob.f, fv)
+    names = {v.name: v for v in prob.model.getVars()}
+    for i in range(n_p):
+        for l in range(2):
+            for a in range(3):
+                vals[f"ftot[{i},{l},{a}]"] = float(fv[i, :, l, a].sum())
+        for j in range(n_c):
+            if i > 0:
+                for k in range(n_e):
+                    key = f"s[{i},{j}][{k}]"
+                    if key in names:
+                        vals[key] = abs(z[i, j, k] - z[i - 1, j, k])
+            for k, rg in enumerate(sc.regions):
+                active = z[i, j, k] > 0.5
+                fb = fv[i, j] @ rg.rotation if active else np.zeros((2, 3))
+                for l in range(2):
+                    for a in range(3):
+                        vals[f"fbar{k}[{i},{j},{l},{a}]"] = float(fb[l, a])
+                for a, x in enumerate(rg.to_local(rv[i, j])[:2]):
+                    nm = f"rbar{k}[{i},{j},{a}]"
+                    v = names[nm]
+                    vals[nm] = float(np.clip(x, v.getLbOriginal(), v.getUbOriginal()))
+                for l in range(4):
+                    for a, x in enumerate(rg.to_local(pv[i, j, l])[:2]):
+                        nm = f"pbar{k}[{i},{j},{l},{a}]"
+                        v = names[nm]
+                        vals[nm] = float(np.clip(x, v.getLbOriginal(), v.getUbOriginal()))
+    return vals
+
+
+class _StagedSolve:
+    """Stage logic shared by the fixed-sequence NLPs (needs ``solve``, ``initial_guess``,
+    ``lbg``, ``ubg`` and the row names ``_gname``)."""
+
+    def _bounds(self, torque: bool, d_p: float | None):
+        lbg, ubg = self.lbg.copy(), self.ubg.copy()
+        names = np.array(self._gname)
+        if not torque:
+            lbg[names == "torque"], ubg[names == "torque"] = -np.inf, np.inf
+        if d_p is not None:
+            ubg[(names == "cop") & np.isfinite(ubg)] = d_p**2
+        return lbg, ubg
+
+    def solve_homotopy(
+        self,
+        x0=None,
+        time_limit: float | None = None,
+        stages=HOMOTOPY,
+        verbose: bool = False,
+        kinematic_stage: bool = True,
+    ) -> dict:
+        """Solve the fixed-sequence NLP, through relaxed problems if needed (bounds only).
+
+        Stage 0 drops the torque balance (footholds and kinematics; if that fails the
+        sequence is given up). Then the full NLP from that point; if it fails, the torque
+        balance with the CoP distance bound relaxed to each ``d_p`` of ``stages`` in turn,
+        then the full NLP again. The returned point solves the unrelaxed NLP or has
+        ``max_violation = inf``.
+        """
+        t0 = time.process_time()
+        x = self.initial_guess() if x0 is None else x0
+        run = []
+
+        def stage(torque, d_p, x):
+            left = None if time_limit is None else time_limit - (time.process_time() - t0)
+            if left is not None and left <= 0.05:
+                return None
+            lbg, ubg = self._bounds(torque, d_p)
+            # one Ipopt instance per NLP: the per-stage CPU limit is the whole budget
+            res = self.solve(x, time_limit, verbose, lbg=lbg, ubg=ubg)
+            run.append(f"{res['status']} ({res['iterations']} it)")
+            return res
+
+        out = None
+        if kinematic_stage:
+            first = stage(False, None, x)
+        else:  # x0 already solves the NLP without the torque balance
+            first = {"x": x, "max_violation": 0.0}
+        if first is not None and first["max_violation"] <= 1e-6:
+            out = stage(True, None, first["x"])
+            if out is not None and out["max_violation"] > 1e-7 and stages:
+                x, out = first["x"], None
+                for d_p in stages:
+                    res = stage(True, d_p, x)
+                    if res is None or res["max_violation"] > 1e-6:
+                        res = None  # infeasible even relaxed: give the sequence up
+                        break
+                    x = res["x"]
+                else:
+                    out = stage(True, None, x)
+        if out is None or out["max_violation"] > 1e-7:
+            out = (out or {"x": x, "status": "stopped", "iterations": 0}) | {
+                "max_violation": np.inf
+            }
+        out["stages"] = run
+        out["time_s"] = time.process_time() - t0
+        return out
+
+
+class SequenceNLP(_StagedSolve):
     """The continuous part of the MINLP for one fixed contact sequence (CasADi + Ipopt).
 
     Variables: durations, CoM control points, one foothold per stance segment (local
@@ -655,133 +918,31 @@ class SequenceNLP:
         Footholds: region centres shifted to the contact's side, or ``footholds`` (world,
         ``(P, J, 3)``, e.g. from :func:`footholds_global`) where given.
         """
-        sc = self.problem.scenario
-        seq = self.seq
-        n_p, n_c = seq.shape
+        n_p, n_c = self.seq.shape
         x0 = np.clip(np.zeros(len(self._x)), self.lbx, self.ubx)
 
         def setv(sym, val):
             if isinstance(sym, self._ca.SX) and sym.is_symbolic():
                 x0[self._index[sym.name()]] = val
 
-        for idx in np.ndindex(*self.u.shape):
-            sym = self.u[idx]
-            if isinstance(sym, self._ca.SX) and sym.is_symbolic():
-                # local coordinate: centre of the region, shifted to the contact's side
-                i, j, a = idx
-                k = seq[i, j] if seq[i, j] != SWING else seq[i + 1, j]
-                rg = sc.regions[k]
-                d = sc.regions[sc.final_regions[0] or 0].translation - sc.com0
-                d[2] = 0
-                d /= max(np.linalg.norm(d), 1e-9)
-                side = (sc.contacts[j].position - sc.com0) @ np.array([-d[1], d[0], 0.0])
-                target = rg.translation + np.sign(side) * lateral * np.array([-d[1], d[0], 0.0])
-                vl = _vertices_local(rg)
-                if footholds is not None:
-                    loc = rg.to_local(footholds[i, j])[:2]
-                else:
-                    loc = np.clip(rg.to_local(target)[:2], vl.min(0) + 0.01, vl.max(0) - 0.01)
-                setv(sym, loc[a])
-        rv = self._eval(self.r, x0)
-        mid = rv.mean(axis=1) + np.array([0, 0, height])
-        b = [sc.com0] + [(mid[i] + mid[i + 1]) / 2 for i in range(n_p - 1)] + [mid[-1]]
-        b = np.array(b)
-        dts = (
-            np.full(n_p, dt0)
-            if self.problem.timing == "variable"
-            else np.array([float(x) for x in self.dt])
-        )
-        t = np.concatenate([[0], np.cumsum(dts)])
-        vel = np.zeros_like(b)
-        for n in range(1, n_p):
-            vel[n] = (b[n + 1] - b[n - 1]) / (t[n + 1] - t[n - 1])
-        vel[0] = sc.comd0
+        r, new = _guess_footholds(self.problem.scenario, self.seq, lateral, footholds)
+        for i, j in np.ndindex(n_p, n_c):
+            if new[i, j] is not None:
+                for a in range(2):
+                    setv(self.u[i, j, a], new[i, j][a])
+        dts, com, fbar, cop = _walking_guess(self.problem, self.seq, r, height, dt0)
+        for idx in np.ndindex(*com.shape):
+            setv(self.c[idx], com[idx])
         for i in range(n_p):
-            cp = [b[i], b[i] + vel[i] * dts[i] / 3, b[i + 1] - vel[i + 1] * dts[i] / 3, b[i + 1]]
-            for l in range(4):
-                for a in range(3):
-                    setv(self.c[i, l, a], cp[l][a])
             if self.problem.timing == "variable":
                 setv(self.dt[i], dts[i])
-            c2 = bezier.derivative(bezier.derivative(np.array(cp)))
-            ftot = c2 / dts[i] ** 2 - sc.gravity
-            st = [j for j in range(n_c) if seq[i, j] != SWING]
-            for j in st:
-                rg = sc.regions[seq[i, j]]
-                fb = (ftot / len(st)) @ rg.rotation
-                fb[:, 2] = np.maximum(fb[:, 2], 0.0)
-                for l in range(2):
-                    for a in range(3):
-                        setv(self.fbar[i, j, l, a], fb[l, a])
-                loc = rg.to_local(rv[i, j])[:2]
-                for l in range(4):
-                    for a in range(2):
-                        setv(self.q[i, j, l, a], loc[a])
+            for j in range(n_c):
+                if self.seq[i, j] != SWING:
+                    for idx in np.ndindex(2, 3):
+                        setv(self.fbar[i, j][idx], fbar[i, j][idx])
+                    for idx in np.ndindex(4, 2):
+                        setv(self.q[i, j][idx], cop[i, j, idx[1]])
         return np.clip(x0, self.lbx, self.ubx)
-
-    def _bounds(self, torque: bool, d_p: float | None):
-        lbg, ubg = self.lbg.copy(), self.ubg.copy()
-        names = np.array(self._gname)
-        if not torque:
-            lbg[names == "torque"], ubg[names == "torque"] = -np.inf, np.inf
-        if d_p is not None:
-            ubg[names == "cop"] = d_p**2
-        return lbg, ubg
-
-    def solve_homotopy(
-        self,
-        x0=None,
-        time_limit: float | None = None,
-        stages=HOMOTOPY,
-        verbose: bool = False,
-        kinematic_stage: bool = True,
-    ) -> dict:
-        """Solve the fixed-sequence NLP, through relaxed problems if needed (bounds only).
-
-        Stage 0 drops the torque balance (footholds and kinematics; if that fails the
-        sequence is given up). Then the full NLP from that point; if it fails, the torque
-        balance with the CoP distance bound relaxed to each ``d_p`` of ``stages`` in turn,
-        then the full NLP again. The returned point solves the unrelaxed NLP or has
-        ``max_violation = inf``.
-        """
-        t0 = time.process_time()
-        x = self.initial_guess() if x0 is None else x0
-        run = []
-
-        def stage(torque, d_p, x):
-            left = None if time_limit is None else time_limit - (time.process_time() - t0)
-            if left is not None and left <= 0.05:
-                return None
-            lbg, ubg = self._bounds(torque, d_p)
-            # one Ipopt instance per NLP: the per-stage CPU limit is the whole budget
-            res = self.solve(x, time_limit, verbose, lbg=lbg, ubg=ubg)
-            run.append(f"{res['status']} ({res['iterations']} it)")
-            return res
-
-        out = None
-        if kinematic_stage:
-            first = stage(False, None, x)
-        else:  # x0 already solves the NLP without the torque balance
-            first = {"x": x, "max_violation": 0.0}
-        if first is not None and first["max_violation"] <= 1e-6:
-            out = stage(True, None, first["x"])
-            if out is not None and out["max_violation"] > 1e-7 and stages:
-                x, out = first["x"], None
-                for d_p in stages:
-                    res = stage(True, d_p, x)
-                    if res is None or res["max_violation"] > 1e-6:
-                        res = None  # infeasible even relaxed: give the sequence up
-                        break
-                    x = res["x"]
-                else:
-                    out = stage(True, None, x)
-        if out is None or out["max_violation"] > 1e-7:
-            out = (out or {"x": x, "status": "stopped", "iterations": 0}) | {
-                "max_violation": np.inf
-            }
-        out["stages"] = run
-        out["time_s"] = time.process_time() - t0
-        return out
 
     def solve(
         self,
@@ -808,104 +969,477 @@ class SequenceNLP:
         ca = self._ca
         lbg = self.lbg if lbg is None else lbg
         ubg = self.ubg if ubg is None else ubg
-        opts = {
-            "print_time": False,
-            "ipopt.print_level": 5 if verbose else 0,
-            "ipopt.sb": "yes",
-        } | {f"ipopt.{k}": v for k, v in IPOPT_OPTIONS.items()}
-        if time_limit is not None:
-            opts["ipopt.max_cpu_time"] = float(np.ceil(time_limit))
-        if objective == "torque_residual":
-            opts["ipopt.max_iter"] = RESIDUAL_MAX_ITER
-        if max_iter is not None:
-            opts["ipopt.max_iter"] = int(max_iter)
-        opts |= {f"ipopt.{k}": v for k, v in (options or {}).items()}
+        opts = _ipopt_options(verbose, time_limit, objective, max_iter, options)
         key = (verbose, objective, tuple(sorted(opts.items())))
         if key not in self._solvers:
             f = self.torque_residual() if objective == "torque_residual" else 0
             self._solvers[key] = ca.nlpsol(
                 "seq", "ipopt", {"x": self.x, "f": f, "g": self.gexpr}, opts
             )
-        solver = self._solvers[key]
         x0 = self.initial_guess() if x0 is None else x0
-        t0 = time.process_time()
-        res = solver(x0=x0, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
-        cpu = time.process_time() - t0
-        xs = np.asarray(res["x"]).ravel()
-        gv = np.asarray(res["g"]).ravel()
-        viol = max(
-            np.max(np.maximum(lbg - gv, gv - ubg), initial=0.0),
-            np.max(np.maximum(self.lbx - xs, xs - self.ubx), initial=0.0),
-        )
-        st = solver.stats()
-        return {
-            "x": xs,
-            "objective": float(res["f"]),
-            "status": st["return_status"],
-            "iterations": int(st.get("iter_count", -1)),
-            "time_s": cpu,
-            "max_violation": float(viol),
-        }
+        return _run_ipopt(self._solvers[key], x0, self.lbx, self.ubx, lbg, ubg)
 
     def minlp_values(self, xs: np.ndarray) -> dict:
         """Values of every variable of the MINLP (``problem.model``) at the NLP point."""
-        prob, sc, seq = self.problem, self.problem.scenario, self.seq
-        n_p, n_c = seq.shape
-        n_e = len(sc.regions)
-        vals = {}
+        ev = [self._eval(a, xs) for a in (self.dt, self.c, self.r, self.p, self.f)]
+        return _minlp_values(self.problem, self.seq, ev[0].astype(float), *ev[1:])
 
-        def put(sym_arr, num):
-            for idx in np.ndindex(*np.shape(sym_arr)):
-                v = sym_arr[idx]
-                if not isinstance(v, float | int):
-                    vals[v.name] = float(num[idx])
 
-        dt = self._eval(self.dt, xs).astype(float)
-        if prob.timing == "variable":
-            put(prob.dt, dt)
-            put(prob.dtsq, dt * dt)
-        z = np.zeros(prob.z.shape)
+def _residual_stalled(history: list, target: float, window: int, drop: float) -> bool:
+    """Stopping rule of the least-squares stage on the residual ``history`` (one per iteration).
+
+    Stop once the last residual is at most ``target`` (the sequence goes on), or when it is
+    above it and fell by less than the fraction ``drop`` over the last ``window`` iterations
+    (a positive local minimum of the residual: the sequence is rejected).
+    """
+    f = history[-1]
+    if f <= target:
+        return True
+    return len(history) > window and f > (1.0 - drop) * history[-1 - window]
+
+
+def _ResidualStall(nx: int, ng: int, n_par: int):
+    """A CasADi iteration callback that stops Ipopt by :func:`_residual_stalled`."""
+    import casadi as ca
+
+    class ResidualStall(ca.Callback):
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.history: list = []
+            self.construct("residual_stall", {})
+
+        def get_n_in(self):
+            return ca.nlpsol_n_out()
+
+        def get_n_out(self):
+            return 1
+
+        def get_name_in(self, i):
+            return ca.nlpsol_out(i)
+
+        def get_name_out(self, i):
+            return "ret"
+
+        def get_sparsity_in(self, i):
+            n = ca.nlpsol_out(i)
+            size = {"f": 1, "x": nx, "lam_x": nx, "g": ng, "lam_g": ng, "lam_p": n_par}
+            return ca.Sparsity.dense(size[n]) if n in size else ca.Sparsity(0, 0)
+
+        def eval(self, arg):
+            self.history.append(float(arg[ca.nlpsol_out().index("f")]))
+            stop = _residual_stalled(
+                self.history, TORQUE_RESIDUAL_MAX, RESIDUAL_WINDOW, RESIDUAL_WINDOW_DROP
+            )
+            return [1 if stop else 0]
+
+    return ResidualStall()
+
+
+class ParametricSequenceNLP:
+    """The fixed-sequence NLP of :class:`SequenceNLP` for every sequence of a problem, built once.
+
+    Same constraints and three stages as :class:`SequenceNLP`, but the contact sequence is
+    data: for every piece and contact, the region's frame ``(R_k, t_k)``, polygon rows
+    ``A_k`` and friction coefficient ``mu_k`` are CasADi parameters, and the sequence's
+    structure is carried by bounds only. Every piece and contact has a foothold ``u`` (local
+    coordinates), CoP control points ``q`` and force control points ``f̄``:
+
+    - a stance segment keeps its foothold by rows ``u[i] - u[i-1] = 0`` (the polygon's
+      bounds are on the segment's first copy only; repeated active bounds are degenerate);
+    - swing forces and CoPs are fixed at zero, which Ipopt removes
+      (``fixed_variable_treatment = make_parameter``);
+    - rows of an absent constraint (e.g. the step limit inside a stance segment) get
+      infinite bounds;
+    - rows implied by the others are left out: the polygon when every region is an
+      axis-aligned box in its frame, the world boxes on ``r`` and ``p``.
+
+    Each solve is therefore the NLP that :class:`SequenceNLP` builds for that sequence, up
+    to those rows (a test checks the constraint values at the same point), while the
+    expression graph and the three ``nlpsol`` instances are built once per problem instead
+    of once per sequence.
+
+    Use :meth:`bind` to get the NLP of one sequence (the :class:`SequenceNLP` interface).
+    Sequences that :meth:`supports` rejects (a contact without a region at the start or
+    in the last piece) need :class:`SequenceNLP`.
+    """
+
+    def __init__(self, problem):
+        import casadi as ca
+
+        self._ca = ca
+        self.problem = problem
+        sc = problem.scenario
+        prm = sc.parameters
+        n_p, n_c = sc.num_pieces, len(sc.contacts)
+        n_h = max(len(rg.b) for rg in sc.regions)
+        # local polygons that are their own bounding boxes (rows A of +-unit vectors)
+        boxes = all(np.all(np.sum(np.abs(rg.A) > 1e-12, axis=1) == 1) for rg in sc.regions)
+        self.shape, self.n_h = (n_p, n_c), n_h
+        xs, lbx, ubx = [], [], []
+
+        def var(shape, lb=0.0, ub=0.0):
+            lb = np.broadcast_to(np.asarray(lb, float), shape)
+            ub = np.broadcast_to(np.asarray(ub, float), shape)
+            idx = np.zeros(shape, dtype=int)
+            sym = np.empty(shape, dtype=object)
+            for n in np.ndindex(*shape):
+                idx[n] = len(xs)
+                sym[n] = ca.SX.sym(f"x{len(xs)}")
+                xs.append(sym[n])
+                lbx.append(float(lb[n]))
+                ubx.append(float(ub[n]))
+            return sym, idx
+
+        n_par = 9 + 3 + 2 * n_h + 1  # R, t, A, mu per (piece, contact)
+        self._n_par = n_par
+        par = ca.SX.sym("p", n_p * n_c * n_par)
+        self.p_sym = par
+
+        def prm_of(i, j):
+            o = (i * n_c + j) * n_par
+            rot = np.array([[par[o + 3 * a + b] for b in range(3)] for a in range(3)], object)
+            tr = np.array([par[o + 9 + a] for a in range(3)], dtype=object)
+            a_ = np.array(
+                [[par[o + 12 + 2 * h + b] for b in range(2)] for h in range(n_h)], dtype=object
+            )
+            return rot, tr, a_, par[o + 12 + 2 * n_h]
+
+        vb = np.vectorize(lambda v: v.getLbOriginal(), otypes=[float])
+        ub_ = np.vectorize(lambda v: v.getUbOriginal(), otypes=[float])
+        g = sc.gravity
+        if problem.timing == "variable":
+            lo, hi = problem.dt[0].getLbOriginal(), problem.dt[0].getUbOriginal()
+            dt, self._i_dt = var((n_p,), lo, hi)
+        else:
+            dt, self._i_dt = np.array([float(x) for x in problem.dt], dtype=object), None
+        dtsq = dt * dt
+        c, i_c = var((n_p, 4, 3), vb(problem.c), ub_(problem.c))
+        i_c = i_c.copy()
+        # C0: the first control point is the previous piece's last (and c(0) is data)
+        for a in range(3):
+            c[0, 0, a] = float(sc.com0[a])
+        i_c[0, 0] = -1
+        for i in range(1, n_p):
+            c[i, 0], i_c[i, 0] = c[i - 1, 3], i_c[i - 1, 3]
+        self._i_c = i_c
+        u, self._i_u = var((n_p, n_c, 2))
+        q, self._i_q = var((n_p, n_c, 4, 2))
+        fbar, self._i_f = var((n_p, n_c, 2, 3))
+        rows, g_rows = [], []  # (name, i, j, h) per row
+
+        def row(name, expr, i=-1, j=-1, h=-1):
+            rows.append((name, i, j, h))
+            g_rows.append(expr)
+
+        ueff = np.empty((n_p, n_c, 2), dtype=object)
+        r = np.empty((n_p, n_c, 3), dtype=object)
+        p = np.empty((n_p, n_c, 4, 3), dtype=object)
+        f = np.empty((n_p, n_c, 2, 3), dtype=object)
         for i in range(n_p):
             for j in range(n_c):
-                if seq[i, j] != SWING:
-                    z[i, j, seq[i, j]] = 1.0
-        put(prob.z, z)
-        cv = self._eval(self.c, xs)
-        rv = self._eval(self.r, xs)
-        pv = self._eval(self.p, xs)
-        fv = self._eval(self.f, xs)
-        put(prob.c, cv)
-        put(prob.r, rv)
-        put(prob.p, pv)
-        put(prob.f, fv)
-        m = prob.model
-        names = {v.name: v for v in m.getVars()}
+                rot, tr, a_, mu = prm_of(i, j)
+                ueff[i, j] = u[i, j]
+                if i > 0:  # a stance segment keeps its foothold (bounds [0, 0] there)
+                    for a in range(2):
+                        row("same", u[i, j, a] - u[i - 1, j, a], i, j, a)
+                r[i, j] = rot[:, :2] @ ueff[i, j] + tr
+                # Rows implied by the others are left out: the polygon where every region is
+                # an axis-aligned box in its frame (u's bounds are that box); the world box
+                # on r (r is in a region); the box on p (within d_p of r, in the box).
+                for h in range(n_h if not boxes else 0):
+                    row("poly", a_[h] @ u[i, j], i, j, h)
+                if i > 0:
+                    for a in range(3):
+                        row("dr", r[i, j, a] - r[i - 1, j, a], i, j, a)
+                p[i, j] = q[i, j] @ rot[:, :2].T + tr
+                f[i, j] = fbar[i, j] @ rot.T
+                for l in range(4):
+                    dq = q[i, j, l] - ueff[i, j]
+                    row("cop", dq[0] * dq[0] + dq[1] * dq[1], i, j, l)
+                for l in range(2):
+                    fx, fy, fz = fbar[i, j, l]
+                    row("friction", fx * fx + fy * fy - mu * mu * fz * fz, i, j, l)
+        tau = []
         for i in range(n_p):
+            c1 = bezier.derivative(c[i])
+            c2 = bezier.derivative(c1)
+            ftot = sum(f[i, j] for j in range(n_c))
             for l in range(2):
                 for a in range(3):
-                    vals[f"ftot[{i},{l},{a}]"] = float(fv[i, :, l, a].sum())
+                    row("dyn", c2[l, a] - (float(g[a]) + ftot[l, a]) * dtsq[i], i)
+            t_i = -bezier.cross(c[i], ftot)
             for j in range(n_c):
-                if i > 0:
-                    for k in range(n_e):
-                        key = f"s[{i},{j}][{k}]"
-                        if key in names:
-                            vals[key] = abs(z[i, j, k] - z[i - 1, j, k])
-                for k, rg in enumerate(sc.regions):
-                    active = z[i, j, k] > 0.5
-                    fb = fv[i, j] @ rg.rotation if active else np.zeros((2, 3))
-                    for l in range(2):
-                        for a in range(3):
-                            vals[f"fbar{k}[{i},{j},{l},{a}]"] = float(fb[l, a])
-                    for a, x in enumerate(rg.to_local(rv[i, j])[:2]):
-                        nm = f"rbar{k}[{i},{j},{a}]"
-                        v = names[nm]
-                        vals[nm] = float(np.clip(x, v.getLbOriginal(), v.getUbOriginal()))
-                    for l in range(4):
-                        for a, x in enumerate(rg.to_local(pv[i, j, l])[:2]):
-                            nm = f"pbar{k}[{i},{j},{l},{a}]"
-                            v = names[nm]
-                            vals[nm] = float(np.clip(x, v.getLbOriginal(), v.getUbOriginal()))
-        return vals
+                t_i = t_i + bezier.cross(p[i, j], f[i, j])
+            tau.extend(t_i.ravel())
+            if i == 0:
+                for a in range(3):
+                    row("v0", c1[0, a] - float(sc.comd0[a]) * dt[0], i)
+            if i == n_p - 1:
+                for a in range(3):
+                    row("vf", c1[-1, a] - float(sc.final_com_velocity[a]) * dt[i], i)
+                    row("af", c2[-1, a] - float(sc.final_com_acceleration[a]) * dtsq[i], i)
+            if i > 0:
+                c1p = bezier.derivative(c[i - 1])
+                for a in range(3):
+                    row("C1", c1p[-1, a] * dt[i] - c1[0, a] * dt[i - 1], i)
+            for j in range(n_c):
+                for l in range(4):
+                    d = c[i, l] - r[i, j]
+                    row("com", sum(x * x for x in d), i, j, l)
+            if i > 0:
+                for j1 in range(n_c):
+                    for j2 in range(j1 + 1, n_c):
+                        d = r[i, j1] - r[i, j2]
+                        row("feet", sum(x * x for x in d), i, j1, j2)
+                if sc.crossover is not None:
+                    ja, jb = sc.crossover["contacts"]
+                    e = sc.crossover["axis"]
+                    row("cross", sum(e[a] * (r[i, ja][a] - r[i, jb][a]) for a in range(3)), i)
+        self.x = ca.vertcat(*xs)
+        self.lbx0, self.ubx0 = np.array(lbx), np.array(ubx)
+        self.g_kin = ca.vertcat(*[ca.SX(e) if isinstance(e, float | int) else e for e in g_rows])
+        self.tau = ca.vertcat(*tau)
+        self.rows = rows
+        names = np.array([nm for nm, *_ in rows])
+        self._row_name = names
+        self._row_ijh = np.array([idx for _, *idx in rows], dtype=int).reshape(-1, 3)
+        lbg, ubg = np.full(len(rows), -np.inf), np.full(len(rows), np.inf)
+        eq = np.isin(names, ["dyn", "v0", "vf", "af", "C1"])
+        lbg[eq], ubg[eq] = 0.0, 0.0
+        com = names == "com"
+        lbg[com] = prm["min_com_to_contact_distance"] ** 2
+        ubg[com] = prm["max_com_to_contact_distance"] ** 2
+        lbg[names == "feet"] = prm["min_inter_contact_distance"] ** 2
+        if sc.crossover is not None:
+            lbg[names == "cross"] = sc.crossover["min"]
+        self._lbg0, self._ubg0 = lbg, ubg
+        self._values = ca.Function(
+            "values",
+            [self.x, par],
+            [ca.vertcat(*[ca.SX(e) if isinstance(e, float | int) else e for e in a.ravel()])
+             for a in (dt, c, r, p, f)],
+        )  # fmt: skip
+        self._solvers: dict = {}
+        self._g_fn = None
+        self._stall = None
+        self._n_p = par.numel()
+
+    def supports(self, seq: np.ndarray) -> bool:
+        """Whether every piece of every contact has a region (stance or landing)."""
+        seq = np.asarray(seq)
+        for j, ct in enumerate(self.problem.scenario.contacts):
+            if ct.region is None and seq[0, j] == SWING:
+                return False
+            if seq[-1, j] == SWING:
+                return False
+        return True
+
+    def bind(self, seq: np.ndarray, torque_balance: bool = False) -> _BoundSequence:
+        """The NLP of one contact sequence (parameters and bounds only; nothing is built)."""
+        return _BoundSequence(self, np.asarray(seq), torque_balance)
+
+    def solver(self, objective: str | None, torque: bool, opts: dict):
+        """The cached ``nlpsol`` for a stage (built on first use).
+
+        The least-squares stage (``objective="torque_residual"``) gets the stopping rule of
+        :meth:`_BoundSequence.least_squares` as Ipopt's iteration callback.
+        """
+        key = (objective, torque, tuple(sorted(opts.items())))
+        if key not in self._solvers:
+            ca = self._ca
+            f = ca.sumsqr(self.tau) if objective == "torque_residual" else 0
+            gexpr = ca.vertcat(self.g_kin, self.tau) if torque else self.g_kin
+            if objective == "torque_residual":
+                if self._stall is None:
+                    self._stall = _ResidualStall(self.x.numel(), gexpr.numel(), self._n_p)
+                opts = opts | {"iteration_callback": self._stall}
+            self._solvers[key] = ca.nlpsol(
+                "pseq", "ipopt", {"x": self.x, "p": self.p_sym, "f": f, "g": gexpr}, opts
+            )
+        return self._solvers[key]
+
+
+class _BoundSequence(_StagedSolve):
+    """One sequence's NLP in a :class:`ParametricSequenceNLP` (see :class:`SequenceNLP`)."""
+
+    def __init__(self, parent: ParametricSequenceNLP, seq: np.ndarray, torque_balance: bool):
+        self.parent, self.problem, self.seq = parent, parent.problem, seq
+        sc = parent.problem.scenario
+        prm = sc.parameters
+        n_p, n_c = parent.shape
+        if not parent.supports(seq):
+            raise ValueError("sequence has a contact without a region; use SequenceNLP")
+        d_p, f_max = prm["max_cop_distance"], prm["max_force"]
+        lbx, ubx = parent.lbx0.copy(), parent.ubx0.copy()
+        pv = np.zeros((n_p, n_c, parent._n_par))
+        region = np.zeros((n_p, n_c), dtype=int)
+        new = np.zeros((n_p, n_c), dtype=bool)  # a foothold variable starts here
+        stance = seq != SWING
+        for i in range(n_p):
+            for j, ct in enumerate(sc.contacts):
+                k = seq[i, j] if stance[i, j] else seq[i + 1, j]
+                region[i, j] = k
+                rg = sc.regions[k]
+                n_hk = len(rg.b)
+                a_pad = np.zeros((parent.n_h, 2))
+                a_pad[:n_hk] = rg.A
+                pv[i, j] = np.concatenate(
+                    [rg.rotation.ravel(), rg.translation, a_pad.ravel(), [rg.mu]]
+                )
+                vl = _vertices_local(rg)
+                iu = parent._i_u[i, j]
+                if i == 0 and ct.region is not None:
+                    lbx[iu] = ubx[iu] = rg.to_local(ct.position)[:2]
+                elif i == 0 or not stance[i, j]:
+                    new[i, j] = True
+                    lbx[iu], ubx[iu] = vl.min(0), vl.max(0)
+                else:  # inherited ("same" rows): bounds only on the first copy, or
+                    # an active bound would be repeated on every copy (degenerate)
+                    lbx[iu], ubx[iu] = -np.inf, np.inf
+                if stance[i, j]:
+                    iq = parent._i_q[i, j]
+                    lbx[iq] = np.broadcast_to(vl.min(0) - d_p, iq.shape)
+                    ubx[iq] = np.broadcast_to(vl.max(0) + d_p, iq.shape)
+                    i_f = parent._i_f[i, j]
+                    lbx[i_f] = np.broadcast_to([-rg.mu * f_max, -rg.mu * f_max, 0.0], i_f.shape)
+                    ubx[i_f] = np.broadcast_to([rg.mu * f_max, rg.mu * f_max, f_max], i_f.shape)
+        self.region, self.new = region, new
+        lbg, ubg = parent._lbg0.copy(), parent._ubg0.copy()
+        names, ijh = parent._row_name, parent._row_ijh
+        for n, (nm, (i, j, h)) in enumerate(zip(names, ijh, strict=True)):
+            if nm == "poly" and new[i, j] and h < len(sc.regions[region[i, j]].b):
+                ubg[n] = sc.regions[region[i, j]].b[h]
+            elif nm == "dr" and not stance[i, j]:
+                lbg[n], ubg[n] = -prm["delta_r_max"], prm["delta_r_max"]
+            elif nm == "same" and stance[i, j]:
+                lbg[n], ubg[n] = 0.0, 0.0
+            elif stance[i, j] and nm == "cop":
+                ubg[n] = d_p**2
+            elif stance[i, j] and nm == "friction":
+                ubg[n] = 0.0
+        self.p = pv.ravel()
+        self.lbx, self.ubx = lbx, ubx
+        self._lbg_kin, self._ubg_kin = lbg, ubg
+        self.torque = False
+        if torque_balance:
+            self.add_torque_balance()
+        else:
+            self._set_rows()
+
+    def _set_rows(self) -> None:
+        n_tau = self.parent.tau.numel() if self.torque else 0
+        self.lbg = np.concatenate([self._lbg_kin, np.zeros(n_tau)])
+        self.ubg = np.concatenate([self._ubg_kin, np.zeros(n_tau)])
+        self._gname = list(self.parent._row_name) + ["torque"] * n_tau
+
+    def add_torque_balance(self) -> None:
+        """Solve with the torque-balance rows (5.3) from now on."""
+        self.torque = True
+        self._set_rows()
+
+    def initial_guess(
+        self,
+        height: float = 0.95,
+        dt0: float = 1.0,
+        lateral: float = 0.15,
+        footholds: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The walking-like start of :meth:`SequenceNLP.initial_guess`."""
+        par = self.parent
+        n_p, n_c = par.shape
+        x0 = np.clip(np.zeros(len(self.lbx)), self.lbx, self.ubx)
+        r, new = _guess_footholds(self.problem.scenario, self.seq, lateral, footholds)
+        for i, j in np.ndindex(n_p, n_c):
+            rg = self.problem.scenario.regions[self.region[i, j]]
+            x0[par._i_u[i, j]] = rg.to_local(r[i, j])[:2]
+        dts, com, fbar, cop = _walking_guess(self.problem, self.seq, r, height, dt0)
+        ok = par._i_c >= 0
+        x0[par._i_c[ok]] = com[ok]
+        if par._i_dt is not None:
+            x0[par._i_dt] = dts
+        for i, j in np.ndindex(n_p, n_c):
+            if self.seq[i, j] != SWING:
+                x0[par._i_f[i, j]] = fbar[i, j]
+                x0[par._i_q[i, j]] = np.broadcast_to(cop[i, j], (4, 2))
+        return np.clip(x0, self.lbx, self.ubx)
+
+    def solve(
+        self,
+        x0=None,
+        time_limit: float | None = None,
+        verbose: bool = False,
+        lbg=None,
+        ubg=None,
+        objective: str | None = None,
+        max_iter: int | None = None,
+        options: dict | None = None,
+    ) -> dict:
+        """One Ipopt solve (the arguments of :meth:`SequenceNLP.solve`)."""
+        opts = _ipopt_options(verbose, time_limit, objective, max_iter, options)
+        torque = self.torque and objective != "torque_residual"
+        solver = self.parent.solver(objective, torque, opts)
+        if torque:
+            lbg = self.lbg if lbg is None else lbg
+            ubg = self.ubg if ubg is None else ubg
+        else:  # the NLP without the torque rows (kinematic and least-squares stages)
+            n = len(self._lbg_kin)
+            lbg = self._lbg_kin if lbg is None else lbg[:n]
+            ubg = self._ubg_kin if ubg is None else ubg[:n]
+        x0 = self.initial_guess() if x0 is None else x0
+        return _run_ipopt(solver, x0, self.lbx, self.ubx, lbg, ubg, p=self.p)
+
+    def from_values(self, dt, c, r, p, f) -> np.ndarray:
+        """The NLP point of world-frame values ``(dt, c, r, p, f)`` (inverse of :meth:`values`).
+
+        Footholds, CoPs and forces are expressed in each piece's region frame; swing CoPs and
+        forces and fixed variables take their bounds' values.
+        """
+        par, sc = self.parent, self.problem.scenario
+        n_p, n_c = par.shape
+        x = np.clip(np.zeros(len(self.lbx)), self.lbx, self.ubx)
+        if par._i_dt is not None:
+            x[par._i_dt] = dt
+        ok = par._i_c >= 0
+        x[par._i_c[ok]] = np.asarray(c)[ok]
+        for i, j in np.ndindex(n_p, n_c):
+            rg = sc.regions[self.region[i, j]]
+            x[par._i_u[i, j]] = rg.to_local(r[i, j])[:2]
+            if self.seq[i, j] != SWING:
+                x[par._i_q[i, j]] = rg.to_local(p[i, j])[:, :2]
+                x[par._i_f[i, j]] = np.asarray(f[i, j]) @ rg.rotation
+        return np.where(self.lbx == self.ubx, self.lbx, x)
+
+    def constraint_values(self, xs: np.ndarray) -> np.ndarray:
+        """Row values ``g(x)`` of the current NLP (torque rows last when included)."""
+        par = self.parent
+        if par._g_fn is None:
+            ca = par._ca
+            par._g_fn = ca.Function("g", [par.x, par.p_sym], [ca.vertcat(par.g_kin, par.tau)])
+        g = np.asarray(par._g_fn(xs, self.p)).ravel()
+        return g if self.torque else g[: len(self._lbg_kin)]
+
+    def least_squares(self, x0, time_limit=None, verbose=False) -> dict:
+        """The least-squares stage on the torque-balance residual (5.3), in one Ipopt run.
+
+        Same role and threshold as :func:`least_squares_torque`, but Ipopt is stopped from
+        its iteration callback (:func:`_residual_stalled`) instead of in restarted segments.
+        """
+        opts = _ipopt_options(verbose, time_limit, "torque_residual", RESIDUAL_MAX_ITER, None)
+        solver = self.parent.solver("torque_residual", False, opts)
+        self.parent._stall.history = []
+        return _run_ipopt(solver, x0, self.lbx, self.ubx, self._lbg_kin, self._ubg_kin, p=self.p)
+
+    def values(self, xs: np.ndarray) -> tuple:
+        """World-frame ``(dt, c, r, p, f)`` at ``xs`` (swing CoPs at the foothold)."""
+        n_p, n_c = self.parent.shape
+        dt, c, r, p, f = (np.asarray(a).ravel() for a in self.parent._values(xs, self.p))
+        r, p = r.reshape(n_p, n_c, 3), p.reshape(n_p, n_c, 4, 3)
+        p[self.seq == SWING] = r[self.seq == SWING][:, None, :]
+        return dt, c.reshape(n_p, 4, 3), r, p, f.reshape(n_p, n_c, 2, 3)
+
+    def minlp_values(self, xs: np.ndarray) -> dict:
+        """Values of every variable of the MINLP (``problem.model``) at the NLP point."""
+        return _minlp_values(self.problem, self.seq, *self.values(xs))
 
 
 def check_in_scip(problem, values: dict) -> bool:
@@ -948,13 +1482,27 @@ def least_squares_torque(nlp: SequenceNLP, x0, time_limit=None, verbose=False) -
     return out | {"iterations": its, "time_s": time.process_time() - t0}
 
 
-def solve_sequences(problem, time_limit: float | None = None, verbose: bool = False):
+def solve_sequences(
+    problem,
+    time_limit: float | None = None,
+    verbose: bool = False,
+    parametric: bool = True,
+    seed: int | None = None,
+):
     """Try contact sequences in order until one gives a feasible point of the MINLP.
 
     Each sequence: the fixed-sequence NLP without the torque balance first (a fast
     kinematic filter), then with it, through the CoP-distance homotopy of
     :meth:`SequenceNLP.solve_homotopy`; a point is accepted only if SCIP's check of the
     original MINLP passes.
+
+    Args:
+        problem: the built MINLP (:func:`jaxloco.planners.minlp.build`).
+        time_limit: CPU s for the whole search.
+        verbose: show Ipopt's log.
+        parametric: solve every sequence with one :class:`ParametricSequenceNLP` built
+            for the problem (default); ``False`` builds a :class:`SequenceNLP` per sequence.
+        seed: tie order of the candidates (:func:`candidate_sequences`).
 
     Returns:
         ``(values, info)``: every MINLP variable's value, and ``rounds`` (one entry per
@@ -966,9 +1514,10 @@ def solve_sequences(problem, time_limit: float | None = None, verbose: bool = Fa
     from .minlp import PlanningError
 
     t_start = time.process_time()
-    seqs = candidate_sequences(problem.scenario, lp_filter=False)
+    seqs = candidate_sequences(problem.scenario, lp_filter=False, seed=seed)
     rounds = []
     n_lp = 0
+    par = None
     for seq in seqs:
         left = None if time_limit is None else time_limit - (time.process_time() - t_start)
         if left is not None and left <= 0.1:
@@ -977,8 +1526,13 @@ def solve_sequences(problem, time_limit: float | None = None, verbose: bool = Fa
             n_lp += 1
             continue
         lim = IPOPT_PER_SEQUENCE_S if left is None else min(left, IPOPT_PER_SEQUENCE_S)
-        # Kinematic filter first: the NLP without the torque balance is cheaper to build.
-        kin = SequenceNLP(problem, seq, torque_balance=False)
+        # Kinematic filter first: the NLP without the torque balance.
+        if parametric and par is None:
+            par = ParametricSequenceNLP(problem)
+        if par is not None and par.supports(seq):
+            kin = par.bind(seq)
+        else:
+            kin = SequenceNLP(problem, seq, torque_balance=False)
         res = kin.solve(
             kin.initial_guess(),
             lim,
@@ -998,7 +1552,10 @@ def solve_sequences(problem, time_limit: float | None = None, verbose: bool = Fa
             continue
         # Least-squares torque balance under the other constraints: zero residual means
         # the sequence is feasible; a clearly positive one rejects it (elastic stage).
-        lsq = least_squares_torque(kin, res["x"], lim, verbose)
+        if isinstance(kin, _BoundSequence):
+            lsq = kin.least_squares(res["x"], lim, verbose)
+        else:
+            lsq = least_squares_torque(kin, res["x"], lim, verbose)
         rnd["stages"].append(f"{lsq['status']} ({lsq['iterations']} it)")
         rnd["ipopt_time_s"] += lsq["time_s"]
         rnd["torque_residual"] = lsq["objective"]
@@ -1026,7 +1583,10 @@ def solve_sequences(problem, time_limit: float | None = None, verbose: bool = Fa
                     "heuristic": "sequence+ipopt",
                     "n_candidates": len(seqs),
                     "n_rejected_by_lp": n_lp,
-                    "ipopt_options": dict(IPOPT_OPTIONS),
+                    "ipopt_options": dict(IPOPT_OPTIONS)
+                    | {"kinematic_stage": dict(KINEMATIC_OPTIONS)},
+                    "nlp": "parametric" if isinstance(nlp, _BoundSequence) else "per-sequence",
+                    "seed": seed,
                 }
                 return values, info | {"time_s": time.process_time() - t_start}
     raise PlanningError(

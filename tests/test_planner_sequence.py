@@ -7,6 +7,8 @@ import itertools
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 pytest.importorskip("pyscipopt")
 pytest.importorskip("casadi")
@@ -202,3 +204,98 @@ def test_least_squares_torque_stopping_rule(objectives, calls):
     assert nlp.calls == expect
     assert out["objective"] == objectives[expect - 1]
     assert out["iterations"] <= sq.RESIDUAL_MAX_ITER
+
+
+# -- the parametric NLP (one build per problem) ------------------------------------------
+_SAME_POINT_ATOL = 1e-9  # per-family violation difference at the same physical point
+
+
+@pytest.fixture(scope="module")
+def scenario2_parametric():
+    s2 = pl.load_scenario("2")
+    prob = minlp.build(s2, "variable")
+    seqs = sq.candidate_sequences(s2, lp_filter=False)  # the search's own (lazy LP) list
+    return prob, sq.ParametricSequenceNLP(prob), seqs
+
+
+def _family_violations(names, g, lbg, ubg) -> dict:
+    v = np.maximum(np.maximum(lbg - g, g - ubg), 0.0)
+    names = np.asarray(names)
+    return {nm: float(v[names == nm].max()) for nm in set(names.tolist())}
+
+
+@settings(max_examples=6, deadline=None)
+@given(idx=st.integers(0, 59), noise=st.integers(0, 2**16), scale=st.sampled_from([0.0, 0.05]))
+def test_parametric_nlp_matches_per_sequence_nlp(scenario2_parametric, idx, noise, scale):
+    """At the same physical point (the walking guess, optionally perturbed), the parametric
+    NLP bound to a sequence and the NLP built for that sequence alone violate every shared
+    constraint family by the same amount; the rows the parametric NLP leaves out (polygon,
+    world boxes on r and p) are implied by the others it keeps."""
+    import casadi as ca
+
+    prob, par, seqs = scenario2_parametric
+    seq = seqs[idx]
+    old = sq.SequenceNLP(prob, seq)
+    rng = np.random.default_rng(noise)
+    x_old = old.initial_guess()
+    x_old = np.clip(x_old + scale * rng.standard_normal(x_old.shape), old.lbx, old.ubx)
+    vals = [old._eval(a, x_old) for a in (old.dt, old.c, old.r, old.p, old.f)]
+    new = par.bind(seq, torque_balance=True)
+    x_new = new.from_values(*vals)
+    assert np.all(x_new >= new.lbx - 1e-12) and np.all(x_new <= new.ubx + 1e-12)
+    g_old = np.asarray(ca.Function("g", [old.x], [old.gexpr])(x_old)).ravel()
+    v_old = _family_violations(old._gname, g_old, old.lbg, old.ubg)
+    v_new = _family_violations(new._gname, new.constraint_values(x_new), new.lbg, new.ubg)
+    assert v_new.pop("same") == 0.0  # a stance segment keeps one foothold
+    assert set(v_old) - set(v_new) <= {"poly", "rbox", "pbox"}
+    for fam, v in v_new.items():
+        assert v == pytest.approx(v_old[fam], abs=_SAME_POINT_ATOL), fam
+    # and back: the parametric point maps to the same world-frame values (swing CoPs are
+    # not variables in either NLP: both put them at the foothold)
+    for a, b in zip(new.values(x_new), vals, strict=True):
+        np.testing.assert_allclose(a, np.asarray(b, float).reshape(a.shape), atol=1e-12)
+
+
+def test_parametric_nlp_scenario1_point_passes_scip(seq_solved):
+    """The search (parametric by default) returned a point SCIP accepts; solving that
+    sequence again through a fresh parametric NLP also gives one."""
+    prob, sol = seq_solved
+    assert sol["solver"]["sequence_search"]["nlp"] == "parametric"
+    seq = np.where(sol["z"].sum(axis=2) > 0, sol["z"].argmax(axis=2), sq.SWING)
+    nlp = sq.ParametricSequenceNLP(prob).bind(seq)
+    kin = nlp.solve(max_iter=sq.KINEMATIC_MAX_ITER, options=sq.KINEMATIC_OPTIONS)
+    assert kin["max_violation"] <= 1e-6
+    lsq = nlp.least_squares(kin["x"], _TIME_LIMIT)  # one run, stopped by the callback
+    assert lsq["objective"] <= sq.TORQUE_RESIDUAL_MAX
+    assert lsq["status"] in ("User_Requested_Stop", "Solve_Succeeded")
+    nlp.add_torque_balance()
+    res = nlp.solve_homotopy(lsq["x"], _TIME_LIMIT, kinematic_stage=False)
+    assert res["max_violation"] <= _VIOLATION
+    assert sq.check_in_scip(prob, nlp.minlp_values(res["x"]))
+
+
+def test_candidate_order_seed_permutes_ties_only(scenario2_parametric):
+    prob, _, base = scenario2_parametric
+    got = sq.candidate_sequences(prob.scenario, lp_filter=False, seed=1)
+    assert sorted(s.tobytes() for s in got) == sorted(s.tobytes() for s in base)
+    n_swing = [int(np.sum(s == sq.SWING)) for s in got]
+    assert n_swing == sorted(n_swing)  # the priority order is kept
+    assert [s.tobytes() for s in got] != [s.tobytes() for s in base]  # ties reordered
+
+
+@pytest.mark.parametrize(
+    ("history", "stop"),
+    [
+        ([100.0, 50.0, 1e-7], True),  # below the threshold: go on to the full NLP
+        ([100.0] * 5, False),  # too short a history to call it a stall
+        ([100.0] + [99.0] * sq.RESIDUAL_WINDOW, True),  # < 5 % over the window: reject
+        ([100.0 * 0.9**k for k in range(sq.RESIDUAL_WINDOW + 1)], False),  # still falling
+    ],
+)
+def test_residual_stall_rule(history, stop):
+    assert (
+        sq._residual_stalled(
+            history, sq.TORQUE_RESIDUAL_MAX, sq.RESIDUAL_WINDOW, sq.RESIDUAL_WINDOW_DROP
+        )
+        is stop
+    )

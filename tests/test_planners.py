@@ -56,6 +56,7 @@ def test_scenario1_end_to_end(plan_doc):
     assert pieces[-1]["com"][-1][0] > pieces[0]["com"][0][0] + 0.3
     report = pl.verify(plan_doc)
     assert report["ok"], pl.format_report(report)
+    assert plan_doc["solver"]["settings"]["strategy"] == "sequence"  # the default
 
 
 def test_plan_dynamics_against_finite_differences(plan_doc):
@@ -271,6 +272,17 @@ def test_unreadable_scenario_file(tmp_path, capsys):
     assert "cannot read" in capsys.readouterr().err
     assert not out.exists()
     assert cli.main(["plan", "--scenario", str(tmp_path / "missing.json"), "--out", str(out)]) == 2
+
+
+def test_cli_direct_strategy_scenario1(tmp_path, capsys):
+    """SCIP on the MINLP (the thesis's method, no longer the default) still gives a plan."""
+    out = tmp_path / "plan.json"
+    args = ["plan", "--scenario", "1", "--strategy", "direct", "--time-limit", "60"]
+    assert cli.main([*args, "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["solver"]["settings"]["strategy"] == "direct"
+    assert doc["solver"]["name"] == "SCIP" and doc["solver"]["heuristics_found"]
+    assert pl.verify(doc)["ok"]
 
 
 def test_infeasible_scenario_fails_cleanly(tmp_path, capsys):
