@@ -4,12 +4,15 @@ Usage::
 
     .venv/bin/python experiments/train_atlas_ppo.py --out experiments/results/train_atlas.json
 
-On CPU the defaults are tiny (a smoke-sized run: MJX Atlas compiles for minutes and steps
-slowly); on GPU they are a short real run (2048 envs, up to 4 M env steps) bounded by
-``--budget-s`` (default 170 s including compilation): training stops after the evaluation at
-which the next evaluation interval would no longer fit. The JSON is rewritten after every
-evaluation (the reward curve, env steps/s with and without compilation, Brax's own
-training steps/s); the PNG at the end.
+On GPU the defaults are a short real run (2048 envs, up to 4 M env steps, deterministic
+evaluations) bounded by ``--budget-s`` (default 170 s including compilation); on CPU a small
+real run (32 envs, 100-step episodes, ~60 k env steps, ``--budget-s`` 330 s) that skips
+Brax's evaluator (``--eval none``: its rollout would be a second MJX compilation of minutes
+here) and records the *training* episodes instead (Brax's ``log_training_metrics``: mean
+return and length of the last 100 finished training episodes, stochastic policy). Training
+stops after the epoch at which the next epoch would no longer fit the budget. The JSON is
+rewritten after every epoch (reward curves, env steps/s with and without compilation, Brax's
+own steps/s); the PNG at the end.
 """
 
 from __future__ import annotations
@@ -40,34 +43,66 @@ def main(argv=None) -> int:
     p.add_argument("--num-evals", type=int, default=None)
     p.add_argument("--budget-s", type=float, default=None, help="wall-clock budget [s]")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--learning-rate", type=float, default=None)
+    p.add_argument(
+        "--eval",
+        choices=("deterministic", "none"),
+        default=None,
+        help="Brax evaluations of the deterministic policy after every epoch, or none (the "
+        "training-episode curve only); default: deterministic on GPU, none on CPU",
+    )
+    p.add_argument(
+        "--env",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="AtlasBalance config override (repeatable), e.g. --env push_force_range=[0,300]",
+    )
     args = p.parse_args(argv)
     gpu = jax.default_backend() == "gpu"
-    num_envs = args.num_envs or (2048 if gpu else 8)
-    timesteps = args.timesteps or (4_000_000 if gpu else 4 * num_envs * 10 * 2)
-    episode_length = args.episode_length or (200 if gpu else 50)
-    num_evals = args.num_evals or (11 if gpu else 3)
-    budget_s = args.budget_s or (170.0 if gpu else 1e9)
+    # CPU: a small real run within ~6 min (MJX Atlas compiles for 1-3 min here and then
+    # steps ~10^3 env steps/s at 32 worlds); GPU: 2048 worlds, up to 4 M env steps.
+    num_envs = args.num_envs or (2048 if gpu else 32)
+    timesteps = args.timesteps or (4_000_000 if gpu else 61_440)
+    episode_length = args.episode_length or (200 if gpu else 100)
+    num_evals = args.num_evals or (11 if gpu else 9)
+    budget_s = args.budget_s or (170.0 if gpu else 330.0)
+    learning_rate = args.learning_rate or (3e-4 if gpu else 1e-3)
+    run_evals = (args.eval or ("deterministic" if gpu else "none")) == "deterministic"
     if min(num_envs, timesteps, episode_length, num_evals) < 1 or budget_s <= 0:
         raise ValueError("--timesteps, --num-envs, --episode-length, --num-evals, --budget-s > 0")
+    overrides = {}
+    for item in args.env:
+        if "=" not in item:
+            raise ValueError(f"--env expects FIELD=VALUE; got {item!r}")
+        k, v = item.split("=", 1)
+        v = json.loads(v)
+        overrides[k] = tuple(v) if isinstance(v, list) else v
 
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
 
-    env = AtlasBalance(episode_length=episode_length)
+    env = AtlasBalance(**({"episode_length": episode_length} | overrides))
     batch_size = num_envs // 8 if gpu else num_envs
     kwargs = dict(
         num_timesteps=timesteps,
         num_envs=num_envs,
         batch_size=batch_size,
-        num_minibatches=8 if gpu else 2,
+        num_minibatches=8 if gpu else 4,
         unroll_length=20 if gpu else 10,
-        num_updates_per_batch=4 if gpu else 2,
-        learning_rate=3e-4,
+        num_updates_per_batch=4,
+        learning_rate=learning_rate,
         entropy_cost=1e-3,
         discounting=0.97,
         normalize_observations=True,
         num_evals=num_evals,
         num_eval_envs=256 if gpu else num_envs,
+        deterministic_eval=True,
+        run_evals=run_evals,
+        # Brax's training-episode logger is a host callback per training step: only when
+        # there is no evaluator to give the curve.
+        log_training_metrics=not run_evals,
+        training_metrics_steps=num_envs * episode_length // 2,
         seed=args.seed,
     )
     hidden = (128, 128, 128) if gpu else (64, 64)
@@ -84,8 +119,9 @@ def main(argv=None) -> int:
         "budget_s": budget_s,
         "stopped_by_budget": False,
         "learning_curve": [],
+        "training_curve": [],
     }
-    curve = doc["learning_curve"]
+    curve, train_curve = doc["learning_curve"], doc["training_curve"]
     t0 = time.perf_counter()
 
     def summarize():
@@ -94,13 +130,16 @@ def main(argv=None) -> int:
         doc["wall_s_including_compile"] = wall
         doc["env_steps"] = steps
         doc["env_steps_per_s_including_compile"] = steps / wall
-        # Throughput after the first training interval (which includes its compilation).
+        # Throughput after the first training interval (which includes its compilation);
+        # with evaluations curve[0] is the step-0 evaluation.
+        i = 1 if run_evals else 0
         doc["env_steps_per_s_after_first_eval"] = (
-            (curve[-1]["env_steps"] - curve[1]["env_steps"])
-            / (curve[-1]["wall_s"] - curve[1]["wall_s"])
-            if len(curve) >= 3
+            (curve[-1]["env_steps"] - curve[i]["env_steps"])
+            / (curve[-1]["wall_s"] - curve[i]["wall_s"])
+            if len(curve) >= i + 2
             else None
         )
+        doc["evaluations"] = "deterministic" if run_evals else "none"
         doc["physics_steps_per_s_after_first_eval"] = (
             doc["env_steps_per_s_after_first_eval"] * round(env.dt / env.config.physics_timestep)
             if doc["env_steps_per_s_after_first_eval"]
@@ -111,27 +150,44 @@ def main(argv=None) -> int:
         tmp.replace(out)
 
     def progress(step, metrics):
-        curve.append(
-            {
-                "env_steps": int(step),
-                "wall_s": time.perf_counter() - t0,
-                "eval_episode_reward": float(metrics.get("eval/episode_reward", np.nan)),
-                "eval_episode_length": float(metrics.get("eval/avg_episode_length", np.nan)),
-                "brax_training_sps": float(metrics.get("training/sps", np.nan)),
-            }
-        )
+        if "episode/sum_reward" in metrics:
+            # From Brax's training-metrics logger (inside a host callback: never raise here).
+            train_curve.append(
+                {
+                    "env_steps": int(step),
+                    "wall_s": time.perf_counter() - t0,
+                    "train_episode_reward": float(metrics["episode/sum_reward"]),
+                    "train_episode_length": float(metrics.get("episode/length", np.nan)),
+                    "train_sps": float(metrics.get("episode/sps", np.nan)),
+                }
+            )
+            r = train_curve[-1]
+            print(
+                f"  train episodes: steps {step:>9d}  t {r['wall_s']:7.1f}s  "
+                f"reward {r['train_episode_reward']:8.2f}  length {r['train_episode_length']:6.1f}",
+                flush=True,
+            )
+            return
+        entry = {"env_steps": int(step), "wall_s": time.perf_counter() - t0}
+        if "training/sps" in metrics:
+            entry["brax_training_sps"] = float(metrics["training/sps"])
+        if "eval/episode_reward" in metrics:
+            entry["eval_episode_reward"] = float(metrics["eval/episode_reward"])
+            entry["eval_episode_length"] = float(metrics.get("eval/avg_episode_length", np.nan))
+        curve.append(entry)
         summarize()
         print(
-            f"steps {step:>9d}  t {curve[-1]['wall_s']:7.1f}s  "
-            f"eval reward {curve[-1]['eval_episode_reward']:8.2f}  "
-            f"length {curve[-1]['eval_episode_length']:6.1f}",
+            f"epoch end: steps {step:>9d}  t {entry['wall_s']:7.1f}s  "
+            f"eval reward {entry.get('eval_episode_reward', np.nan):8.2f}  "
+            f"length {entry.get('eval_episode_length', np.nan):6.1f}",
             flush=True,
         )
         # The first interval includes the compilation: it does not predict the next one.
-        # Step 0 (before any training) is never a stop.
+        # With evaluations Brax reports step 0 before any training: never a stop there.
+        n_first = 2 if run_evals else 1
         wall = curve[-1]["wall_s"]
-        interval = wall - curve[-2]["wall_s"] if len(curve) >= 3 else 0.0
-        if len(curve) >= 2 and wall + interval > budget_s:
+        interval = wall - curve[-2]["wall_s"] if len(curve) > n_first else 0.0
+        if len(curve) >= n_first and wall + interval > budget_s:
             raise _BudgetReached
 
     factory = functools.partial(
@@ -164,10 +220,26 @@ def _plot(path, doc):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    c = doc["learning_curve"]
-    ax.plot([r["env_steps"] for r in c], [r["eval_episode_reward"] for r in c], "o-")
+    c = [r for r in doc["learning_curve"] if "eval_episode_reward" in r]
+    if c:
+        ax.plot(
+            [r["env_steps"] for r in c],
+            [r["eval_episode_reward"] for r in c],
+            "o-",
+            label="evaluation (deterministic)",
+        )
+    t = doc["training_curve"]
+    if t:
+        ax.plot(
+            [r["env_steps"] for r in t],
+            [r["train_episode_reward"] for r in t],
+            ".-",
+            label="training episodes (last 100, stochastic)",
+        )
+    ax.axhline(doc["env_config"]["episode_length"], color="k", ls=":", lw=0.8)
+    ax.legend(fontsize=8)
     ax.set_xlabel("environment steps")
-    ax.set_ylabel("eval episode reward")
+    ax.set_ylabel("episode reward (max = episode length)")
     sps = doc.get("env_steps_per_s_after_first_eval")
     rate = f", {sps:.3g} env steps/s" if sps else ""
     ax.set_title(f"PPO on AtlasBalance ({doc['backend']}, {doc['device']}{rate})", fontsize=9)

@@ -11,10 +11,13 @@ tolerance (5 cm / 20 cm/s).
 The policy is trained on :class:`PolicyEnv`, the env seen through training-only choices
 (:class:`TrainingTask`; the env's dynamics, termination and ``metrics`` are unchanged):
 mirror-folded, scaled observation features (ICP offset, ``a = cd_x / c_x`` and ``b`` of
-(4.21), tanh-magnified near-goal errors), a dense bounded reward (alive bonus + a coarse
-ICP/height kernel + a fine kernel at the fixed point + a bonus per balanced step - effort),
-training episodes that start inside the capturable set (rejection sampling from the env's
-sampler) or, 30 % of them, near the fixed point, and that end as soon as the state leaves
+(4.21), tanh-magnified near-goal errors, the scale-free relative ICP offset ``xi / c_x``), a
+dense bounded reward (alive bonus + a coarse ICP/height kernel + a fine kernel at the fixed
+point + a bonus per balanced step - effort) plus a potential-based shaping term
+``gamma Phi(x') - Phi(x)`` with the Lyapunov-like ``Phi ~ -w log |x - x_eq|``, training
+episodes that start inside the capturable set (rejection sampling from the env's sampler)
+or, 30 % of them, near the fixed point (at log-uniform scales down to 1e-3 of the
+near-goal box), and that end as soon as the state leaves
 (4.5) & (4.7) (Lemma 1: then no ``u >= 0`` can balance it). Evaluation uses the plain env
 and its default sampler; the learned policy is a function of the state only (it never sees
 the clipped controller).
@@ -47,6 +50,7 @@ import argparse
 import dataclasses
 import functools
 import json
+import math
 import pickle
 import platform
 import sys
@@ -76,6 +80,13 @@ class TrainingTask:
         offset, ``cd_x``, ``c_z - z_f`` and ``cd_z`` divided by ``fine_feature_scale``
         (centimetres, cm/s): the strict success test resolves 1 cm / 5 cm/s, which the
         normalised coarse features (scale ~ 0.2 m) squeeze into a few hundredths.
+      relative_icp_feature: also observe ``tanh((1 + a / omega) / relative_icp_scale)``,
+        ``omega = sqrt(g / z_f)``: the ICP offset relative to ``c_x`` (``xi / c_x``), the
+        scale-free measure of over- or undershooting the foot. The absolute ICP offset (and
+        its 1 cm ``tanh`` feature) vanishes at millimetre ``c_x``: there the earlier policies
+        gave the same ``u`` for ratio errors of -10 %, 0 and +10 % and lost the fixed point
+        they had reached (docs/envs.md).
+      relative_icp_scale: its scale (a fraction of ``omega``).
       a_eps: smoothing length of the ``a = cd_x / c_x`` feature, ``cd_x c_x / (c_x^2 + eps^2)``
         [m]. ``a`` obeys ``da/dt = u - a^2`` whatever ``c_x`` is, so it is the variable the
         policy must stabilise on the final approach, where ``|c_x|`` is millimetres; a
@@ -83,6 +94,12 @@ class TrainingTask:
         policies drifted off the fixed point in the last second.
       log_u_scale: ``k`` of the action map ``u = (g / c_z) exp(k a)`` (positive by
         construction, ``a = 0`` holds the current height); ``0`` keeps the env's own map.
+      action_map: ``"env"`` keeps the env's piecewise-linear map (``-1 -> 0``,
+        ``0 -> g / z_f``, ``1 -> u_max``), whose slope jumps from ``g / z_f`` to
+        ``u_max - g / z_f`` (5x) exactly at the equilibrium force; ``"c1"`` is the C1 map
+        with the same three points and slope ``g / z_f`` on both sides of ``a = 0``:
+        ``u = u_eq (1 + a)`` for ``a < 0``, ``u = u_eq (1 + a) + (u_max - 2 u_eq) a^2`` for
+        ``a >= 0`` (still ``u >= 0``, bounded, centred at ``g / z_f``; not a controller).
       alive_bonus: reward per step before termination.
       sigma_icp: scale of the ICP offset ``c_x + cd_x sqrt(c_z / g)`` in the coarse kernel [m].
       sigma_height: scale of ``c_z - z_f`` in the coarse kernel [m]. At 0.15 m one seed in
@@ -93,11 +110,32 @@ class TrainingTask:
       balanced_bonus: reward per step while ``metrics["balanced"]`` (the success test).
       effort_weight: weight of ``((u - g / z_f) / u_max)^2``.
       fall_penalty: reward subtracted on termination.
+      potential_weight: ``w`` of the potential-based shaping term
+        ``gamma Phi(x') - Phi(x)`` (Ng et al. 1999: it leaves the optimal policy unchanged),
+        ``Phi(x) = (w / 2) log(1 + sigma^2 / (e^2 + eps^2))`` with the Lyapunov-like error
+        ``e^2 = c_x^2 + (cd_x / omega)^2 + (c_z - z_f)^2 + (cd_z / omega)^2``,
+        ``omega = sqrt(g / z_f)``, ``sigma = potential_scale``, ``eps = potential_floor``;
+        ``Phi = 0`` at termination. For ``e << sigma`` it is ``-w log e``: every step of
+        exponential convergence at rate ``omega`` earns ``w omega dt`` at *any* scale, so
+        the millimetre-scale final approach (where the kernels are flat) is rewarded as much
+        as the first centimetres, and a stall (``a -> 0``) is not. ``0`` disables it.
+      potential_icp_weight: ``k``: adds ``k xi^2`` to ``e^2``, ``xi = c_x + cd_x / omega`` the
+        ICP offset, the LIP's divergent component (``xi' = omega xi`` at ``u = omega^2``):
+        overshooting the foot on the final approach shows as a growing ``|xi|`` at once.
+      potential_scale: ``sigma`` [m].
+      potential_floor: ``eps`` [m]; below it the potential saturates.
+      potential_discount: ``gamma`` of the shaping term (set to PPO's ``--discounting``).
       capturable_only: train from initial states inside the clipped ROA (4.5) & (4.7)
         only (rejection sampling from the env's own sampler, ``rejection_tries`` draws).
       near_goal_fraction: fraction of training episodes that start near the fixed point
         instead (``|c_x0| <= near_goal_abs_c_x``, ``|c_z0 - z_f| <= 5 cm``, ``|cd_z0| <= 0.1``,
         LIP velocity ratio in ``[0.8, 1.2]``), where the final, precise approach is learned.
+      near_goal_scale_range: the near-goal start's deviation from the fixed point is
+        multiplied by a log-uniform factor in this range (``(1, 1)``: no scaling), so that
+        holding the fixed point is practised at the millimetre scales where the learned
+        policies lost it (undershoot or overshoot of the foot after reaching it). The upper
+        end is ``e``, not 1: that is the range the reported runs used (their JSON records it
+        as ``near_goal_min_scale = 0.001``, the factor's log uniform in ``[log 1e-3, 1]``).
       roa_termination: end a *training* episode (with ``fall_penalty``) as soon as the state
         leaves the region (4.5) & (4.7): by Lemma 1 no input ``u >= 0`` can balance it any
         more, so the failure is signalled when it is caused, not a second later. States
@@ -114,8 +152,11 @@ class TrainingTask:
     features: bool = True
     fine_features: bool = True
     fine_feature_scale: tuple[float, float, float, float, float] = (0.01, 0.01, 0.05, 0.01, 0.05)
+    relative_icp_feature: bool = True
+    relative_icp_scale: float = 0.1
     a_eps: float = 1e-5
     log_u_scale: float = 0.0
+    action_map: str = "env"
     alive_bonus: float = 1.0
     sigma_icp: float = 0.15
     sigma_height: float = 0.5
@@ -124,10 +165,16 @@ class TrainingTask:
     balanced_bonus: float = 1.0
     effort_weight: float = 0.01
     fall_penalty: float = 10.0
+    potential_weight: float = 4.0
+    potential_icp_weight: float = 0.0
+    potential_scale: float = 1.0
+    potential_floor: float = 1e-4
+    potential_discount: float = 0.99
     capturable_only: bool = True
     rejection_tries: int = 8
     near_goal_fraction: float = 0.3
     near_goal_abs_c_x: float = 0.1
+    near_goal_scale_range: tuple[float, float] = (1e-3, math.e)
     roa_termination: bool = True
     viable_box: tuple[float, float] = (5e-3, 2e-2)
 
@@ -153,7 +200,7 @@ class PolicyEnv(Env):
     def observation_size(self) -> int:
         if not self.task.features:
             return self.base.observation_size
-        return 12 if self.task.fine_features else 7
+        return 7 + 5 * self.task.fine_features + self.task.relative_icp_feature
 
     @property
     def action_size(self) -> int:
@@ -179,11 +226,14 @@ class PolicyEnv(Env):
             a / 5.0,
             b / 5.0,
         ]
+        out = [jnp.stack(coarse)]
         if self.task.fine_features:
             errors = jnp.stack([side * c_x, side * icp, side * cd_x, c_z - c.z_f, cd_z])
-            fine = jnp.tanh(errors / jnp.asarray(self.task.fine_feature_scale, x.dtype))
-            return jnp.concatenate([jnp.stack(coarse), fine])
-        return jnp.stack(coarse)
+            out.append(jnp.tanh(errors / jnp.asarray(self.task.fine_feature_scale, x.dtype)))
+        if self.task.relative_icp_feature:
+            rel = 1.0 + a / (c.g / c.z_f) ** 0.5
+            out.append(jnp.tanh(rel / self.task.relative_icp_scale)[None])
+        return jnp.concatenate(out)
 
     def _obs(self, state: State) -> jax.Array:
         x = state.pipeline_state
@@ -192,6 +242,13 @@ class PolicyEnv(Env):
     def env_action(self, x: jax.Array, action: jax.Array) -> jax.Array:
         """The wrapped env's normalised action for the policy's action ``(1,)``."""
         k = self.task.log_u_scale
+        if self.task.action_map == "c1":
+            a = jnp.clip(action[..., 0], -1.0, 1.0)
+            u_eq, u_max = self.base.u_equilibrium, self.config.u_max
+            u = u_eq * (1.0 + a) + jnp.where(a > 0, (u_max - 2.0 * u_eq) * a**2, 0.0)
+            return jnp.where(jnp.isfinite(action), self.base.u_to_action(u), action)
+        if self.task.action_map != "env":
+            raise ValueError(f"action_map must be 'env' or 'c1'; got {self.task.action_map!r}")
         if k == 0:
             return action
         a = jnp.clip(action[..., 0], -1.0, 1.0)
@@ -215,7 +272,14 @@ class PolicyEnv(Env):
             cd_z_range=(-0.1, 0.1),
             lip_velocity_ratio_range=(0.8, 1.2),
         )
-        return near.sample_initial_state(rng)
+        k_x, k_scale = jax.random.split(rng)
+        x = near.sample_initial_state(k_x)
+        lo, hi = t.near_goal_scale_range
+        if (lo, hi) != (1.0, 1.0):
+            log_f = jax.random.uniform(k_scale, (), minval=math.log(lo), maxval=math.log(hi))
+            x_eq = jnp.array([0.0, c.z_f, 0.0, 0.0], x.dtype)
+            x = x_eq + jnp.exp(log_f) * (x - x_eq)
+        return x
 
     def reset(self, rng: jax.Array) -> State:
         if self.train and (self.task.capturable_only or self.task.near_goal_fraction > 0):
@@ -250,6 +314,16 @@ class PolicyEnv(Env):
         effort = t.effort_weight * ((u - self.base.u_equilibrium) / c.u_max) ** 2
         return t.alive_bonus + coarse + fine + t.balanced_bonus * balanced - effort
 
+    def potential(self, x: jax.Array) -> jax.Array:
+        """The shaping potential ``Phi(x)`` (see :class:`TrainingTask.potential_weight`)."""
+        c, t = self.config, self.task
+        omega = (c.g / c.z_f) ** 0.5
+        e2 = x[0] ** 2 + (x[2] / omega) ** 2 + (x[1] - c.z_f) ** 2 + (x[3] / omega) ** 2
+        e2 = e2 + t.potential_icp_weight * (x[0] + x[2] / omega) ** 2
+        return (
+            0.5 * t.potential_weight * jnp.log1p(t.potential_scale**2 / (e2 + t.potential_floor**2))
+        )
+
     def viable(self, x: jax.Array) -> jax.Array:
         """``x`` inside (4.5) & (4.7), or within ``viable_box`` of ``c_x = cd_x = 0``."""
         c, (box_x, box_v) = self.config, self.task.viable_box
@@ -265,6 +339,9 @@ class PolicyEnv(Env):
         was_done = state.done > 0
         newly_done = (s.done > 0) & ~was_done
         r = self._shaped_reward(s.pipeline_state, s.metrics["u"], s.metrics["balanced"])
+        if self.task.potential_weight:
+            phi_new = jnp.where(newly_done, 0.0, self.potential(s.pipeline_state))
+            r = r + self.task.potential_discount * phi_new - self.potential(x)
         r = jnp.where(was_done, 0.0, r - self.task.fall_penalty * newly_done)
         return s.replace(obs=self._obs(s), reward=r.astype(s.reward.dtype))
 
@@ -660,6 +737,7 @@ def main(argv=None) -> int:
 
     env = VHIPBalance(**_parse_overrides(args.env))
     task = TrainingTask(**_parse_overrides(args.task))
+    task = dataclasses.replace(task, potential_discount=args.discounting)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
 

@@ -429,6 +429,32 @@ def test_brax_compat_restores_device_put_functions():
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     with pytest.raises(ValueError, match="one shard per device"):
         _brax_compat.device_put_sharded(shards + shards, devices)
+    # What brax gets is laid out like pmap's own outputs, so brax's pmapped training epoch
+    # is compiled once, not again on its second call (its own outputs).
+    assert _brax_compat.ensure_device_put() == source  # idempotent, wrapped once
+    from brax.training.agents.ppo import train as ppo_train
+
+    assert ppo_train._PMAP_AXIS_NAME == _brax_compat.BRAX_PMAP_AXIS_NAME
+    f = jax.pmap(lambda t: jax.tree.map(lambda x: x + 1, t), axis_name=ppo_train._PMAP_AXIS_NAME)
+    replicated = jax.device_put_replicated(tree, devices)
+    out = f(replicated)
+    for x, y in zip(jax.tree.leaves(replicated), jax.tree.leaves(out), strict=True):
+        assert x.sharding == y.sharding
+    from jax._src import monitoring
+
+    compiles = []
+
+    def listener(event, duration, **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(duration)
+
+    monitoring.register_event_duration_secs_listener(listener)
+    try:
+        f(out)
+        f(replicated)
+    finally:
+        monitoring.unregister_event_duration_listener(listener)
+    assert compiles == []
 
 
 def test_brax_training_wrapper_resets_to_fresh_states(vhip_env):

@@ -18,6 +18,8 @@ from jaxloco._paths import REPO_ROOT
 
 _A_RTOL = 2e-3  # the a = cd_x / c_x feature down to c_x = 0.3 mm (float32, smoothing)
 _FEATURE_ATOL = 1e-6
+_SHAPING_ATOL = 1e-3  # float32 sums of ~50 shaping terms of size ~1
+_MAP_ATOL = 1e-4  # the C1 action map's end points and slopes [1/s^2]
 
 
 def _load(name):
@@ -94,3 +96,85 @@ def test_bench_envs_budget_skips_and_writes_json(tmp_path):
     assert any("functional batch 1 " in s for s in doc["skipped"])
     with pytest.raises(ValueError, match="unknown env"):
         bench.main(["--out", str(out), "--envs", "NoSuchEnv"])
+
+
+def test_relative_icp_feature_is_scale_free(penv):
+    # xi / c_x = 1 + a / omega: the same +-10 % ratio error must be visible at 3 cm and at
+    # 0.3 mm (the absolute ICP offset vanishes there; the earlier policies lost the goal).
+    omega = np.sqrt(9.81)
+    features = jax.jit(penv.features)
+    scale = penv.task.relative_icp_scale
+    for c_x in (3e-2, 1e-3, 3e-4):
+        for ratio in (0.9, 1.0, 1.1):
+            x = jnp.array([c_x, 1.0, -omega * c_x * ratio, 0.0], jnp.float32)
+            got = float(features(x)[-1])
+            np.testing.assert_allclose(got, np.tanh((1.0 - ratio) / scale), atol=2e-2)
+
+
+def test_potential_shaping_telescopes(train):
+    # Potential-based shaping (Ng et al. 1999): the discounted sum of the shaping terms along
+    # any trajectory is gamma^T Phi(x_T) - Phi(x_0), with Phi = 0 after termination.
+    env = VHIPBalance()
+    task = train.TrainingTask()
+    shaped = train.PolicyEnv(env, task, train=False)
+    plain = train.PolicyEnv(env, train.TrainingTask(potential_weight=0.0), train=False)
+    gamma = task.potential_discount
+    x0 = jnp.array([0.2, 1.0, -0.55, 0.0])
+    actions = jax.random.uniform(jax.random.PRNGKey(3), (60, 1), minval=-0.3, maxval=0.3)
+
+    def run(penv):
+        def body(s, a):
+            s = penv.step(s, a)
+            return s, (s.reward, s.done, s.pipeline_state)
+
+        return jax.lax.scan(body, penv.reset_to(x0), actions)[1]
+
+    r_shaped, done, xs = jax.jit(lambda: run(shaped))()
+    r_plain, done_plain, _ = jax.jit(lambda: run(plain))()
+    np.testing.assert_array_equal(done, done_plain)
+    done = np.asarray(done)
+    t_end = int(np.argmax(done)) + 1 if done.any() else len(done)
+    disc = gamma ** np.arange(len(done))
+    total = float(np.sum(disc * (np.asarray(r_shaped) - np.asarray(r_plain))))
+    phi = jax.jit(shaped.potential)
+    phi_end = 0.0 if done.any() else float(phi(xs[-1]))
+    expected = gamma**t_end * phi_end - float(phi(x0))
+    np.testing.assert_allclose(total, expected, atol=_SHAPING_ATOL)
+    # Phi ~ -w log e for e << sigma: one e-fold closer earns w.
+    w = task.potential_weight
+    near, nearer = jnp.array([1e-2, 1.0, 0.0, 0.0]), jnp.array([1e-2 / np.e, 1.0, 0.0, 0.0])
+    np.testing.assert_allclose(float(phi(nearer) - phi(near)), w, rtol=1e-2)
+
+
+def test_c1_action_map(train):
+    env = VHIPBalance()
+    penv = train.PolicyEnv(env, train.TrainingTask(action_map="c1"), train=False)
+    x = jnp.array([0.1, 1.0, -0.3, 0.0])
+    u_of = jax.jit(lambda a: env.action_to_u(penv.env_action(x, jnp.array([a]))))
+    u_eq, u_max = env.u_equilibrium, env.config.u_max
+    for a, u in ((-1.0, 0.0), (0.0, u_eq), (1.0, u_max)):
+        np.testing.assert_allclose(float(u_of(a)), u, atol=_MAP_ATOL)
+    h = 1e-3
+    left, right = (u_eq - float(u_of(-h))) / h, (float(u_of(h)) - u_eq) / h
+    np.testing.assert_allclose(left, u_eq, rtol=1e-2)  # C1: the same slope on both sides
+    np.testing.assert_allclose(right, u_eq, rtol=1e-2)
+    us = np.asarray(jax.vmap(u_of)(jnp.linspace(-1.0, 1.0, 201)))
+    assert (np.diff(us) >= -_MAP_ATOL).all() and us.min() >= 0.0
+    with pytest.raises(ValueError, match="action_map"):
+        train.PolicyEnv(env, train.TrainingTask(action_map="exp"), False).env_action(
+            x, jnp.zeros(1)
+        )
+
+
+def test_near_goal_starts_cover_millimetre_scales(penv):
+    s = jax.jit(jax.vmap(penv._sample_near_goal))(jax.random.split(jax.random.PRNGKey(2), 2048))
+    c_x = np.abs(np.asarray(s[:, 0]))
+    assert (c_x < 1e-3).mean() > 0.1 and (c_x > 1e-2).mean() > 0.15  # ~0.2-0.3 expected
+    c_x_max = penv.task.near_goal_abs_c_x * penv.task.near_goal_scale_range[1]
+    assert (c_x <= c_x_max * (1 + _FEATURE_ATOL)).all()
+    # Scaled about the fixed point: the LIP velocity ratio stays near [0.8, 1.2] (only
+    # sqrt(g / c_z) changes with the scaled height).
+    x = np.asarray(s)
+    ratio = -x[:, 2] / (x[:, 0] * np.sqrt(9.81 / x[:, 1]))
+    assert (np.abs(x[:, 1] - 1.0) <= 0.05 * np.e + 1e-6).all()
+    assert ratio.min() > 0.7 and ratio.max() < 1.3
