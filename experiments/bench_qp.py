@@ -3,24 +3,32 @@
 Problems: the real momentum controller's QPs for Atlas
 (``jaxloco._qp_problems.atlas_wbc_problems``: 36 joint accelerations + 32 contact
 weights, 6 centroidal-dynamics equalities, 0 ≤ ρ ≤ ρ_max, at perturbed standing states and
-one 2 ms tick later), and random Atlas-like WBC QPs (``wbc_problem``: + 6 hard-task
-equalities, 4 inequalities, weights 10 / 1 / 1e-3).
+one 2 ms tick later); ``--no-real`` uses random Atlas-like WBC QPs (``wbc_problem``: + 6
+hard-task equalities, 4 inequalities, weights 10 / 1 / 1e-3) instead.
 
 Measured on the current JAX backend, same problems, device and dtype:
-* real WBC QPs: converged fraction and iterations, cold and warm (previous tick), for
-  the while-loop solver and the fixed-iteration mode, objective vs Clarabel;
-* solves/s versus batch size for jaxloco (cold, warm, warm in fixed-iteration mode) and
-  qpax 0.1.4 (batched JAX interior point);
-* single-solve latency (batch 1, median and p99), cold and warm, through ``qp.solve``
-  (Python checks + jit dispatch) and as a pre-compiled executable (dispatch excluded);
-* serial CPU references: OSQP (setup+solve, and solve-only after an update with warm
-  start) and Clarabel, when importable.
+
+* single-solve latency (batch 1, median and p99), cold and warm: (a) a pre-compiled
+  executable (``jax.jit(...).lower(...).compile()``, Python checks and tracing excluded,
+  PjRt dispatch included), (b) through ``qp.solve`` (checks + jit dispatch), (c) inside
+  one compiled ``lax.scan`` of 64 solves, as in a jitted control loop (no dispatch);
+* solves/s versus batch for jaxloco in four modes, ``cold`` / ``warm`` (while loop to
+  the tolerance) and ``fixed_cold`` / ``fixed_warm`` (``fixed_iterations=True``: a fixed
+  number of steps, one factorisation per ρ stage), and qpax 0.1.4 (batched JAX interior
+  point) at every batch;
+* real WBC QPs: converged fraction and exact iteration counts, objective vs Clarabel;
+* serial CPU references: OSQP (setup+solve, and a warm-started solve) and Clarabel, when
+  importable (they are not on the GPU machine).
+
+The JSON is rewritten after every item, so a run that is killed still leaves its data;
+an item that would start after ``--budget-s`` is recorded under ``skipped``.
 
 Usage::
 
     .venv/bin/python experiments/bench_qp.py --out experiments/results/bench_qp.json [--quick]
 
-On GPU the batch sweep goes up to 65536 (``--max-batch``), in well under 3 minutes.
+GPU (``--quick``): batches 1, 1024, 16384, 65536 and a 150 s budget; without ``--quick``
+1 … 262144.
 """
 
 from __future__ import annotations
@@ -32,7 +40,6 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
-import functools  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
@@ -43,18 +50,11 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-
-def _pin_one_core():
-    """Pin to one core (optional; on an oversubscribed machine it can starve the run)."""
-    try:
-        cpus = sorted(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {cpus[-1]})
-        return cpus[-1]
-    except (AttributeError, OSError):
-        return None
+MODES = ("cold", "warm", "fixed_cold", "fixed_warm")
+ITEMS = ("latency", "latency_sync", "osqp", "real_wbc", "sweep")
 
 
-def _timeit(fn, min_time=0.2, min_reps=3, max_reps=200):
+def _timeit(fn, min_time=0.3, min_reps=3, max_reps=200):
     """Median wall time of ``fn()`` (blocking) over repetitions."""
     import jax
 
@@ -64,7 +64,12 @@ def _timeit(fn, min_time=0.2, min_reps=3, max_reps=200):
         t = time.perf_counter()
         jax.block_until_ready(fn())
         ts.append(time.perf_counter() - t)
-    return float(np.median(ts)), ts
+    return float(np.median(ts))
+
+
+def _stats_us(ts):
+    ts = np.asarray(ts) * 1e6
+    return {"median_us": float(np.median(ts)), "p99_us": float(np.percentile(ts, 99))}
 
 
 def main(argv=None) -> int:
@@ -72,21 +77,25 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="experiments/results/bench_qp.json")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--dtype", default="float32", choices=["float32", "float64"])
-    ap.add_argument("--max-batch", type=int, default=None)
+    ap.add_argument("--batches", default=None, help="comma-separated batch sizes")
     ap.add_argument("--tol", type=float, default=1e-4)
     ap.add_argument("--max-iter", type=int, default=300)
-    ap.add_argument("--fixed-iters", type=int, default=30, help="fixed-iteration mode steps")
+    ap.add_argument("--fixed-iters", type=int, default=30, help="fixed_warm steps (cold: 2×)")
     ap.add_argument("--real", type=int, default=None, help="number of real Atlas WBC QPs")
     ap.add_argument("--no-real", action="store_true", help="random WBC-like QPs only")
-    ap.add_argument("--pin", action="store_true", help="pin the process to one CPU core")
+    ap.add_argument("--budget-s", type=float, default=None, help="start no item after this")
+    ap.add_argument("--items", default=None, help="comma-separated subset of " + ",".join(ITEMS))
+    ap.add_argument(
+        "--sync-dispatch", action="store_true", help="jax_cpu_enable_async_dispatch=False"
+    )
     args = ap.parse_args(argv)
+    t_start = time.perf_counter()
 
     import jax
 
-    backend = jax.default_backend()
-    pinned = None
-    if backend == "cpu" and args.pin:
-        pinned = _pin_one_core()
+    if args.sync_dispatch:
+        jax.config.update("jax_cpu_enable_async_dispatch", False)
+
     if args.dtype == "float64":
         jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
@@ -94,52 +103,139 @@ def main(argv=None) -> int:
     from jaxloco import qp
     from jaxloco._qp_problems import QPData, atlas_wbc_problems, perturb, wbc_problem
 
-    dt = jnp.float64 if args.dtype == "float64" else jnp.float32
+    backend = jax.default_backend()
     gpu = backend != "cpu"
-    if args.max_batch is None:
-        args.max_batch = (65536 if args.quick else 262144) if gpu else (256 if args.quick else 1024)
-    sweep = [1, 1024, 16384, 65536, 262144] if gpu else [1, 4, 16, 64, 256, 1024]
-    batches = [b for b in sweep if b <= args.max_batch]
-    if args.quick:
-        batches = [b for b in batches if b in (1, 16, 256, 16384, 65536)]
+    dt = jnp.float64 if args.dtype == "float64" else jnp.float32
+    if args.batches:
+        batches = [int(b) for b in args.batches.split(",")]
+    elif gpu:
+        batches = [1, 1024, 16384, 65536] if args.quick else [1, 256, 4096, 16384, 65536, 262144]
+    else:
+        batches = [1, 16, 128] if args.quick else [1, 4, 16, 64, 128, 1024]
+    if args.budget_s is None:
+        args.budget_s = (150.0 if args.quick else 500.0) if gpu else 900.0
+    n_real = 0 if args.no_real else (args.real or (256 if gpu else 64))
 
-    # ---- problems: real Atlas WBC QPs (now, next tick) and random WBC-like ones
-    t = time.perf_counter()
-    n_real = 0 if args.no_real else (args.real or (1024 if gpu else 64))
-    real = None
-    if n_real:
-        now, nxt_r = atlas_wbc_problems(n_real, seed=0)
-        split = lambda d: [QPData(*[a[i] for a in d]) for i in range(n_real)]
-        real = (split(now), split(nxt_r))
-    real_build_s = time.perf_counter() - t
-    rng = np.random.default_rng(0)
-    synth0 = [wbc_problem(rng, n_eq_extra=6) for _ in range(64)]
-    synth1 = [perturb(rng, d, 1e-3) for d in synth0]
-    # The batch sweep runs on the real QPs when they were built.
-    base, nxt = real if real is not None else (synth0, synth1)
-    n_prob = len(base)
-    n, me, mi = base[0].q.size, base[0].A.shape[0], base[0].G.shape[0]
-
-    def stack(probs, B):
-        idx = np.arange(B) % len(probs)
-        return [
-            jnp.asarray(np.stack([getattr(probs[i], f) for i in idx]), dt) for f in base[0]._fields
-        ]
-
+    dev = jax.devices()[0]
     opts = dict(tol=args.tol, max_iter=args.max_iter, polish=False)
-    solve = functools.partial(qp.solve, **opts)
-    fixed_opts = dict(
-        tol=args.tol, max_iter=args.fixed_iters, fixed_iterations=True, polish=False,
-        max_rho_updates=0,
-    )  # fmt: skip
-    solve_fixed = functools.partial(qp.solve, **fixed_opts)
-    solve_polish = functools.partial(qp.solve, tol=args.tol, max_iter=args.max_iter, polish=True)
+    k = args.fixed_iters
+    fixed_warm = dict(tol=args.tol, max_iter=k, fixed_iterations=True, polish=False,
+                      max_rho_updates=0)  # fmt: skip
+    fixed_cold = dict(fixed_warm, max_iter=2 * k, max_rho_updates=1)
+    mode_opts = {"cold": opts, "warm": opts, "fixed_cold": fixed_cold, "fixed_warm": fixed_warm}
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    result = {
+        "benchmark": "bench_qp",
+        "backend": backend,
+        "device": getattr(dev, "device_kind", str(dev)),
+        "n_devices": jax.device_count(),
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "load_average_start": os.getloadavg() if hasattr(os, "getloadavg") else None,
+        "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
+        "jax_version": jax.__version__,
+        "dtype": args.dtype,
+        "quick": args.quick,
+        "sync_dispatch": args.sync_dispatch,
+        "budget_s": args.budget_s,
+        "settings": {m: mode_opts[m] for m in MODES},
+        "batches": [],
+        "latency_batch1": {},
+        "skipped": [],
+        "errors": [],
+    }
+
+    def dump():
+        result["elapsed_s"] = time.perf_counter() - t_start
+        result["load_average_end"] = os.getloadavg() if hasattr(os, "getloadavg") else None
+        out.write_text(json.dumps(result, indent=2))
+
+    def budget_ok(label):
+        if time.perf_counter() - t_start > args.budget_s:
+            result["skipped"].append({"item": label, "reason": "budget"})
+            print(f"skipped {label} (budget)", flush=True)
+            return False
+        return True
+
+    # ---- problems: real Atlas WBC QPs (now, next tick) or random WBC-like ones
+    t = time.perf_counter()
+    if n_real:
+        base, nxt = atlas_wbc_problems(n_real, seed=0)
+        problem_set = "atlas_wbc_problems"
+    else:
+        rng = np.random.default_rng(0)
+        p0 = [wbc_problem(rng, n_eq_extra=6) for _ in range(64)]
+        p1 = [perturb(rng, d, 1e-3) for d in p0]
+        base, nxt = (QPData(*[np.stack(a) for a in zip(*ps, strict=True)]) for ps in (p0, p1))
+        problem_set = "wbc_problem"
+    n_prob = base.q.shape[0]
+    n, me, mi = base.q.shape[1], base.A.shape[1], base.G.shape[1]
+    result["problem_set"] = problem_set
+    result["problem_build_s"] = time.perf_counter() - t
+    result["problem"] = {
+        "n": n, "m_eq": me, "m_in": mi, "n_bounded": int(np.isfinite(base.ub[0]).sum()),
+        "n_problems": n_prob,
+    }  # fmt: skip
+    dev0 = [jnp.asarray(a, dt) for a in base]
+    dev1 = [jnp.asarray(a, dt) for a in nxt]
+    print(f"{problem_set}: {n_prob} problems, n = {n}, built in {result['problem_build_s']:.1f} s")
+    dump()
+
+    def tile(d, B):
+        idx = jnp.arange(B) % n_prob
+        return [jnp.take(a, idx, axis=0) for a in d]
+
+    # ---- reference objectives (Clarabel, float64 on the host)
+    ref_obj, clarabel_solve = None, None
+    try:
+        import clarabel
+        import scipy.sparse as sp
+
+        def clarabel_solve(i):
+            d = QPData(*[a[i] for a in nxt])
+            fl, fu = np.isfinite(d.lb), np.isfinite(d.ub)
+            Gm = np.vstack([d.G, -np.eye(n)[fl], np.eye(n)[fu]])
+            hm = np.concatenate([d.h, -d.lb[fl], d.ub[fu]])
+            Am = sp.csc_matrix(np.vstack([d.A, Gm]))
+            cones = [clarabel.ZeroConeT(me), clarabel.NonnegativeConeT(Gm.shape[0])]
+            st = clarabel.DefaultSettings()
+            st.verbose = False
+            s = clarabel.DefaultSolver(
+                sp.csc_matrix(np.triu(d.P)), d.q, Am, np.concatenate([d.b, hm]), cones, st
+            )
+            return s.solve()
+
+        n_ref = min(n_prob, 64)
+        t = time.perf_counter()
+        ref_obj = np.array([clarabel_solve(i).obj_val for i in range(n_ref)])
+        result["clarabel_serial_cpu_s"] = (time.perf_counter() - t) / n_ref
+    except ImportError:
+        result["clarabel_serial_cpu_s"] = None
+
+    def rel_err(obj):
+        if ref_obj is None:
+            return None
+        o = np.asarray(obj, np.float64)[: len(ref_obj)]
+        r = ref_obj[: len(o)]
+        return float(np.median(np.abs(o - r) / (1 + np.abs(r))))
+
+    def summary(s):
+        st, it = np.asarray(s.status), np.asarray(s.iterations)
+        return {
+            "solved_fraction": float(np.mean(st == qp.SOLVED)),
+            "iterations_median": float(np.median(it)),
+            "iterations_p90": float(np.percentile(it, 90)),
+            "iterations_max": int(np.max(it)),
+            "objective_rel_err_median": rel_err(s.objective[:n_prob]),
+        }
 
     # qpax: bounds become inequality rows (it has no bound handling).
+    qpax_batched = None
     try:
         import qpax
 
-        fl, fu = np.isfinite(base[0].lb), np.isfinite(base[0].ub)
+        fl, fu = np.isfinite(base.lb[0]), np.isfinite(base.ub[0])
 
         def qpax_one(P, q, A, b, G, h, lb, ub):
             eye = jnp.eye(n, dtype=P.dtype)
@@ -151,43 +247,136 @@ def main(argv=None) -> int:
             return x, conv, it
 
         qpax_batched = jax.jit(jax.vmap(qpax_one))
-        qpax_version = getattr(qpax, "__version__", "0.1.4")
+        result["qpax_version"] = getattr(qpax, "__version__", "0.1.4")
     except ImportError:
-        qpax_batched, qpax_version = None, None
+        result["qpax_version"] = None
 
-    # ---- reference objectives (Clarabel, float64 on the host)
-    clarabel_solve, clarabel_t = None, None
-    try:
-        import clarabel
-        import scipy.sparse as sp
+    # ---- items
+    def latency():
+        """Batch-1 latency: (a) compiled executable, (b) qp.solve, (c) inside lax.scan."""
+        lat = result["latency_batch1"]
+        n1 = min(n_prob, 64)
+        one0 = [[a[i] for a in dev0] for i in range(n1)]
+        one1 = [[a[i] for a in dev1] for i in range(n1)]
+        reps = 100 if (args.quick or gpu) else 400
+        f_cold = jax.jit(lambda *d: qp.solve(*d, **opts))
+        f_warm = jax.jit(lambda *d: qp.solve(*d[:8], init=d[8], **opts))
+        c_cold = f_cold.lower(*one1[0]).compile()
+        prev1 = [c_cold(*d) for d in one0]
+        c_warm = f_warm.lower(*one1[0], prev1[0]).compile()
+        cases = {
+            "cold_compiled": lambda i: c_cold(*one1[i % n1]),
+            "warm_compiled": lambda i: c_warm(*one1[i % n1], prev1[i % n1]),
+            "cold_solve": lambda i: qp.solve(*one1[i % n1], **opts),
+            "warm_solve": lambda i: qp.solve(*one1[i % n1], init=prev1[i % n1], **opts),
+        }
+        for name, fn in cases.items():
+            jax.block_until_ready(fn(0))
+            ts, cpu = [], []
+            for i in range(reps):
+                t, tc = time.perf_counter(), time.process_time()
+                jax.block_until_ready(fn(i))
+                ts.append(time.perf_counter() - t)
+                cpu.append(time.process_time() - tc)
+            # CPU time of the process (all its threads): less inflated by other load.
+            lat[name] = {**_stats_us(ts), "cpu_time_median_us": float(np.median(cpu) * 1e6)}
+            print(f"latency {name}: {lat[name]}", flush=True)
+            dump()
+        # (c) n1 solves one after another inside one compiled lax.scan (a jitted control
+        # loop): per solve, no dispatch, no output buffers; median/p99 over repetitions.
+        seq1 = [jnp.stack(c) for c in zip(*one1, strict=True)]
+        seq_prev = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *prev1)
+        for name, warm in (("cold_in_scan", False), ("warm_in_scan", True)):
 
-        def clarabel_solve(d):
-            fl, fu = np.isfinite(d.lb), np.isfinite(d.ub)
-            Gm = np.vstack([d.G, -np.eye(n)[fl], np.eye(n)[fu]])
-            hm = np.concatenate([d.h, -d.lb[fl], d.ub[fu]])
-            Am = sp.csc_matrix(np.vstack([d.A, Gm]))
-            cones = [clarabel.ZeroConeT(d.A.shape[0]), clarabel.NonnegativeConeT(Gm.shape[0])]
-            st = clarabel.DefaultSettings()
-            st.verbose = False
-            s = clarabel.DefaultSolver(
-                sp.csc_matrix(np.triu(d.P)), d.q, Am, np.concatenate([d.b, hm]), cones, st
-            )
-            return s.solve()
+            def body(acc, a, warm=warm):
+                sol = qp.solve(*a[:8], init=a[8], **opts) if warm else qp.solve(*a[:8], **opts)
+                return acc + sol.x[0], sol.iterations
 
-        n_ref = min(n_prob, 64)
+            sargs = (*seq1, seq_prev) if warm else tuple(seq1)
+            f = jax.jit(lambda *a, body=body: jax.lax.scan(body, jnp.zeros((), dt), a))
+            f = f.lower(*sargs).compile()
+            its = np.asarray(f(*sargs)[1])
+            ts, cpu = [], []
+            for _ in range(max(10, reps // 4)):
+                t, tc = time.perf_counter(), time.process_time()
+                jax.block_until_ready(f(*sargs))
+                ts.append((time.perf_counter() - t) / n1)
+                cpu.append((time.process_time() - tc) / n1)
+            lat[name] = {
+                **_stats_us(ts),
+                "cpu_time_median_us": float(np.median(cpu) * 1e6),
+                "iterations_median": float(np.median(its)),
+                "note": f"mean over {n1} sequential solves in one lax.scan; median/p99 over runs",
+            }
+            print(f"latency {name}: {lat[name]}", flush=True)
+            dump()
+
+    cold_exe = {}  # batch -> compiled cold solve (also makes the warm starts)
+
+    def sweep_item(B, mode):
+        row = next((r for r in result["batches"] if r["batch"] == B), None)
+        if row is None:
+            row = {"batch": B}
+            result["batches"].append(row)
+        d0, d1 = tile(dev0, B), tile(dev1, B)
         t = time.perf_counter()
-        ref = [clarabel_solve(d) for d in nxt[:n_ref]]
-        clarabel_t = (time.perf_counter() - t) / n_ref
-        ref_obj = np.array([r.obj_val for r in ref])
-    except ImportError:
-        ref_obj = None
+        if mode == "qpax":
+            f = qpax_batched.lower(*d1).compile()
+            comp = time.perf_counter() - t
+            x, conv, it = jax.block_until_ready(f(*d1))
+            ts = _timeit(lambda: f(*d1)[0])
+            xx = np.asarray(x[:n_prob], np.float64)
+            P1, q1 = nxt.P[: len(xx)], nxt.q[: len(xx)]
+            obj = 0.5 * np.einsum("bi,bij,bj->b", xx, P1, xx) + np.einsum("bi,bi->b", q1, xx)
+            row["qpax"] = {
+                "time_s": ts, "solves_per_s": B / ts, "compile_s": comp,
+                "converged_fraction": float(np.mean(np.asarray(conv) == 1)),
+                "iterations_median": float(np.median(np.asarray(it))),
+                "objective_rel_err_median": rel_err(obj),
+            }  # fmt: skip
+        else:
+            o = mode_opts[mode]
+            if mode.endswith("warm"):
+                if B not in cold_exe:
+                    cold_exe[B] = jax.jit(lambda *d: qp.solve(*d, **opts)).lower(*d0).compile()
+                prev = cold_exe[B](*d0)
+                f = jax.jit(lambda *d: qp.solve(*d[:8], init=d[8], **o))
+                f = f.lower(*d1, prev).compile()
+                run = lambda: f(*d1, prev)  # noqa: E731
+            else:
+                f = jax.jit(lambda *d: qp.solve(*d, **o)).lower(*d1).compile()
+                run = lambda: f(*d1)  # noqa: E731
+                if mode == "cold":
+                    cold_exe[B] = f
+            comp = time.perf_counter() - t
+            sol = jax.block_until_ready(run())
+            ts = _timeit(run)
+            row[mode] = {"time_s": ts, "solves_per_s": B / ts, "compile_s": comp, **summary(sol)}
+        r = row[mode]
+        print(f"batch {B:6d} {mode:10s}: {r['solves_per_s']:10.0f} solves/s "
+              f"(it {r['iterations_median']:.0f}, compile {comp:.1f} s)", flush=True)  # fmt: skip
+        dump()
 
-    osqp_res = None
-    try:
+    def real_wbc():
+        """Convergence on the real QPs: exact iteration counts (check_every=1)."""
+        kw1 = dict(opts, check_every=1)
+        prev = qp.solve(*dev0, **kw1)
+        res = {"n_problems": n_prob, "tol": args.tol}
+        res["cold"] = summary(qp.solve(*dev1, **kw1))
+        res["warm"] = summary(qp.solve(*dev1, init=prev, **kw1))
+        res["cold_polish_defaults"] = summary(qp.solve(*dev1, tol=args.tol, max_iter=args.max_iter))
+        res[f"fixed{k}_warm"] = summary(qp.solve(*dev1, init=prev, **fixed_warm))
+        res[f"fixed{2 * k}_cold"] = summary(qp.solve(*dev1, **fixed_cold))
+        result["real_wbc"] = res
+        print("real WBC QPs:", json.dumps(res), flush=True)
+        dump()
+
+    def baselines():
+        """OSQP serial (host): setup+solve, and the next tick warm-started (solve timed)."""
         import osqp
         import scipy.sparse as sp
 
-        def osqp_setup(d):
+        def setup(d):
             m = osqp.OSQP()
             Cm = sp.csc_matrix(np.vstack([d.A, d.G, np.eye(n)]))
             lo = np.concatenate([d.b, np.full(mi, -np.inf), d.lb])
@@ -196,231 +385,114 @@ def main(argv=None) -> int:
                 sp.csc_matrix(np.triu(d.P)), d.q, Cm, lo, hi, verbose=False,
                 eps_abs=args.tol, eps_rel=args.tol, polish=False, max_iter=4000,
             )  # fmt: skip
-            return m, lo, hi
+            return m
 
-        pairs = list(zip(base, nxt, strict=True))[:64]
+        pick = lambda d, i: QPData(*[a[i] for a in d])  # noqa: E731
+        m_p = min(n_prob, 64)
         t = time.perf_counter()
         ok, its = 0, []
-        for _, d in pairs:
-            m, _, _ = osqp_setup(d)
-            r = m.solve()
+        for i in range(m_p):
+            r = setup(pick(nxt, i)).solve()
             ok += r.info.status_val == 1
             its.append(r.info.iter)
-        t_cold = (time.perf_counter() - t) / len(pairs)
-        # warm: the next tick set up (P and A change: untimed), warm-started from the
-        # previous tick's primal and dual solution, solve timed
+        t_cold = (time.perf_counter() - t) / m_p
         ts, its_w = [], []
-        for d0, d1 in pairs:
-            m, _, _ = osqp_setup(d0)
-            r0 = m.solve()
-            m, _, _ = osqp_setup(d1)
+        for i in range(m_p):
+            r0 = setup(pick(base, i)).solve()
+            m = setup(pick(nxt, i))
             m.warm_start(x=r0.x, y=r0.y)
             t = time.perf_counter()
             r = m.solve()
             ts.append(time.perf_counter() - t)
             its_w.append(r.info.iter)
-        osqp_res = {
+        result["osqp_serial_cpu"] = {
             "setup_solve_s": t_cold,
             "warm_solve_s": float(np.median(ts)),
-            "solved_fraction": ok / len(pairs),
+            "warm_solve_p99_s": float(np.percentile(ts, 99)),
+            "solved_fraction": ok / m_p,
             "iterations_median_cold": float(np.median(its)),
             "iterations_median_warm": float(np.median(its_w)),
             "version": getattr(osqp, "__version__", None),
         }
-    except ImportError:
-        pass
+        print("OSQP:", result["osqp_serial_cpu"], flush=True)
+        dump()
 
-    def rel_err(obj):
-        if ref_obj is None:
-            return None
-        o = np.asarray(obj, np.float64)[: len(ref_obj)]
-        r = ref_obj[: len(o)]
-        return float(np.median(np.abs(o - r) / (1 + np.abs(r))))
+    def latency_sync():
+        """The batch-1 latencies again in a child process with synchronous CPU dispatch
+        (``jax_cpu_enable_async_dispatch=False``, a process-wide setting)."""
+        import subprocess
+        import tempfile
 
-    def summary(s, obj_err=True):
-        st = np.asarray(s.status)
-        it = np.asarray(s.iterations)
-        return {
-            "solved_fraction": float(np.mean(st == qp.SOLVED)),
-            "iterations_median": float(np.median(it)),
-            "iterations_p90": float(np.percentile(it, 90)),
-            "iterations_max": int(np.max(it)),
-            "objective_rel_err_median": rel_err(s.objective) if obj_err else None,
-        }
+        with tempfile.TemporaryDirectory() as tmp:
+            child = Path(tmp) / "sync.json"
+            cmd = [sys.executable, __file__, "--out", str(child), "--items", "latency"]
+            cmd += ["--sync-dispatch", "--dtype", args.dtype, "--tol", str(args.tol)]
+            cmd += ["--max-iter", str(args.max_iter), "--budget-s", "1e9"]
+            cmd += ["--no-real"] if not n_real else ["--real", str(n_real)]
+            cmd += ["--quick"] if args.quick else []
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, timeout=1200)
+            sync = json.loads(child.read_text())["latency_batch1"]
+        result["latency_batch1_sync_dispatch"] = sync
+        for name, v in sync.items():
+            print(f"latency (sync dispatch) {name}: {v['median_us']:.0f} / {v['p99_us']:.0f} us")
+        dump()
 
-    # ---- real WBC QPs: convergence (the issue's gap 1), one batch of all of them
-    real_wbc = None
-    if real is not None:
-        d0, d1 = stack(real[0], n_real), stack(real[1], n_real)
-        kw1 = dict(opts, check_every=1)  # exact iteration counts
-        prev = qp.solve(*d0, **kw1)
-        real_wbc = {
-            "n_problems": n_real,
-            "build_s": real_build_s,
-            "tol": args.tol,
-            "cold": summary(qp.solve(*d1, **kw1)),
-            "warm": summary(qp.solve(*d1, init=prev, **kw1)),
-            "cold_polish_defaults": summary(qp.solve(*d1, tol=args.tol, max_iter=args.max_iter)),
-        }
-        # fixed-iteration mode (one compilation each): warm as in the sweep, cold with
-        # twice the steps and one ρ update
-        k = args.fixed_iters
-        real_wbc[f"fixed{k}_warm"] = summary(qp.solve(*d1, init=prev, **fixed_opts))
-        fk = dict(fixed_opts, max_iter=2 * k, max_rho_updates=1)
-        real_wbc[f"fixed{2 * k}_cold"] = summary(qp.solve(*d1, **fk))
-        print("real WBC QPs:", json.dumps(real_wbc), flush=True)
-
-    rows = []
+    items = []
+    # qpax 0.1.4 under jax.vmap on XLA CPU hung (all threads idle in futex waits, > 100 s)
+    # at batch 256, twice; 128 ran in 0.4 s. On the CPU it is run up to 128 only.
+    qpax_max = 128 if not gpu else max(batches)
     for B in batches:
-        d0, d1 = stack(base, B), stack(nxt, B)
-        row = {"batch": B}
-        t0 = time.perf_counter()
-        prev = solve(*d0)
-        jax.block_until_ready(prev)
-        cold = solve(*d1)
-        warm = solve(*d1, init=prev)
-        fixed = solve_fixed(*d1, init=prev)
-        jax.block_until_ready((cold, warm, fixed))
-        row["compile_s"] = time.perf_counter() - t0
-        tc, _ = _timeit(lambda d1=d1: solve(*d1).x)
-        tw, _ = _timeit(lambda d1=d1, prev=prev: solve(*d1, init=prev).x)
-        tf, _ = _timeit(lambda d1=d1, prev=prev: solve_fixed(*d1, init=prev).x)
-        for name, t, s in (("cold", tc, cold), ("warm", tw, warm), ("fixed_warm", tf, fixed)):
-            row[name] = {"time_s": t, "solves_per_s": B / t, **summary(s)}
-        if qpax_batched is not None:
-            out = qpax_batched(*d1)
-            jax.block_until_ready(out)
-            tq, _ = _timeit(lambda d1=d1: qpax_batched(*d1)[0])
-            x = np.asarray(out[0], np.float64)
-            obj = [
-                0.5 * xi @ nxt[i % n_prob].P @ xi + nxt[i % n_prob].q @ xi
-                for i, xi in enumerate(x[:n_prob])
-            ]
-            row["qpax"] = {
-                "time_s": tq,
-                "solves_per_s": B / tq,
-                "converged_fraction": float(np.mean(np.asarray(out[1]) == 1)),
-                "iterations_median": float(np.median(np.asarray(out[2]))),
-                "objective_rel_err_median": rel_err(obj),
-            }
-        rows.append(row)
-        q_sps = row.get("qpax", {}).get("solves_per_s", float("nan"))
-        print(
-            f"batch {B:6d}: cold {B / tc:10.0f}/s warm {B / tw:10.0f}/s fixed {B / tf:10.0f}/s "
-            f"qpax {q_sps:10.0f}/s (it cold {row['cold']['iterations_median']:.0f} warm "
-            f"{row['warm']['iterations_median']:.0f})",
-            flush=True,
-        )
+        if qpax_batched is not None and B > qpax_max:
+            result["skipped"].append({"item": f"sweep_{B}_qpax", "reason": "qpax hangs on CPU"})
+    # On the GPU the largest batch first: it decides the throughput target, should the
+    # budget cut the sweep short.
+    order = sorted(batches, reverse=True) if gpu else batches
+    sweep = [(f"sweep_{B}_{m}", lambda B=B, m=m: sweep_item(B, m))
+             for B in order for m in (*MODES, "qpax")
+             if m != "qpax" or (qpax_batched is not None and B <= qpax_max)]  # fmt: skip
+    if gpu:  # throughput first (the GPU target), then the rest
+        items = [*sweep, ("real_wbc", real_wbc), ("latency", latency), ("osqp", baselines)]
+    else:  # latency first (the CPU target)
+        items = [("latency", latency), ("latency_sync", latency_sync), ("osqp", baselines)]
+        items += [("real_wbc", real_wbc), *sweep]
+    if args.items:
+        want = set(args.items.split(","))
+        if not want <= set(ITEMS):
+            raise SystemExit(f"--items: unknown {sorted(want - set(ITEMS))}; choose from {ITEMS}")
+        items = [
+            (lb, f) for lb, f in items if lb in want or ("sweep" in want and lb[:6] == "sweep_")
+        ]
+    for label, fn in items:
+        if not budget_ok(label):
+            continue
+        try:
+            fn()
+        except ImportError as e:  # optional baselines absent (e.g. on the GPU machine)
+            result["skipped"].append({"item": label, "reason": f"import: {e}"})
+        except Exception as e:  # noqa: BLE001 -- one failed item must not lose the rest
+            result["errors"].append({"item": label, "error": repr(e)[:500]})
+            print(f"error in {label}: {e!r}", flush=True)
+        dump()
 
-    # ---- single-solve latency (batch 1), cold and warm, distinct problems each call
-    n_lat = 100 if args.quick else 400
-    lat = {}
-    n1 = min(n_prob, 64)
-    one0 = [[jnp.asarray(a, dt) for a in d] for d in base[:n1]]
-    one1 = [[jnp.asarray(a, dt) for a in d] for d in nxt[:n1]]
-    prev1 = [solve(*d) for d in one0]
-
-    def exe(fn, with_init):
-        """Pre-compiled executable of fn (jit dispatch and Python checks excluded)."""
-        if with_init:
-            f = jax.jit(lambda P, q, A, b, G, h, lb, ub, w: fn(P, q, A, b, G, h, lb, ub, init=w))
-            return f.lower(*one1[0], prev1[0]).compile()
-        return jax.jit(fn).lower(*one1[0]).compile()
-
-    cases = {
-        "cold": (lambda k: solve(*one1[k % n1]).x),
-        "warm": (lambda k: solve(*one1[k % n1], init=prev1[k % n1]).x),
-        "cold_polish": (lambda k: solve_polish(*one1[k % n1]).x),
+    rows = result["batches"]
+    best = {m: max((r[m]["solves_per_s"] for r in rows if m in r), default=None) for m in MODES}
+    lat = result["latency_batch1"]
+    faster = [
+        r["batch"]
+        for r in rows
+        if "qpax" in r
+        and max(r.get(m, {}).get("solves_per_s", 0.0) for m in MODES) > r["qpax"]["solves_per_s"]
+    ]
+    result["best_solves_per_s"] = best
+    result["targets"] = {
+        "latency_warm_in_scan_median_le_200us": (
+            lat["warm_in_scan"]["median_us"] <= 200.0 if "warm_in_scan" in lat else None
+        ),
+        "solves_per_s_ge_1e6": max((v for v in best.values() if v), default=0.0) >= 1e6,
+        "faster_than_qpax_at_batches": faster,
+        "qpax_batches": [r["batch"] for r in rows if "qpax" in r],
     }
-    c_cold, c_warm = exe(solve, False), exe(solve, True)
-    cases["cold_compiled"] = lambda k: c_cold(*one1[k % n1]).x
-    cases["warm_compiled"] = lambda k: c_warm(*one1[k % n1], prev1[k % n1]).x
-    for name, fn in cases.items():
-        jax.block_until_ready(fn(0))
-        ts = []
-        for k in range(n_lat):
-            t = time.perf_counter()
-            jax.block_until_ready(fn(k))
-            ts.append(time.perf_counter() - t)
-        ts = np.array(ts) * 1e6
-        lat[name] = {"median_us": float(np.median(ts)), "p99_us": float(np.percentile(ts, 99))}
-        med, p99 = lat[name]["median_us"], lat[name]["p99_us"]
-        print(f"latency {name}: median {med:.0f} us, p99 {p99:.0f} us")
-
-    # In-executable latency: the n1 warm (cold) solves run one after another inside one
-    # compiled lax.scan, as inside a jitted control loop; per solve, no dispatch and no
-    # output-buffer handling (which costs ~5 µs per returned array at batch 1 on CPU).
-    stk = lambda rows: [jnp.stack(c) for c in zip(*rows, strict=True)]
-    seq_d1 = stk(one1)
-    seq_prev = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *prev1)
-
-    def _seq(with_init):
-        def body(acc, a):
-            sol = solve(*a[:8], init=a[8]) if with_init else solve(*a[:8])
-            return acc + sol.x[0], None
-
-        args = (*seq_d1, seq_prev) if with_init else tuple(seq_d1)
-        f = jax.jit(lambda *a: jax.lax.scan(body, jnp.zeros((), dt), a)[0])
-        return f.lower(*args).compile(), args
-
-    for name, with_init in (("cold_in_executable", False), ("warm_in_executable", True)):
-        f, sargs = _seq(with_init)
-        jax.block_until_ready(f(*sargs))
-        ts = []
-        for _ in range(max(5, n_lat // 10)):
-            t = time.perf_counter()
-            jax.block_until_ready(f(*sargs))
-            ts.append((time.perf_counter() - t) / n1)
-        ts = np.array(ts) * 1e6
-        lat[name] = {
-            "median_us": float(np.median(ts)),
-            "p99_us": float(np.percentile(ts, 99)),
-            "note": f"mean over {n1} sequential solves in one lax.scan; median/p99 over runs",
-        }
-        print(f"latency {name}: median {lat[name]['median_us']:.0f} us per solve")
-
-    dev = jax.devices()[0]
-    best = max(max(r["warm"]["solves_per_s"], r["fixed_warm"]["solves_per_s"]) for r in rows)
-    result = {
-        "benchmark": "bench_qp",
-        "backend": backend,
-        "device": getattr(dev, "device_kind", str(dev)),
-        "n_devices": jax.device_count(),
-        "platform": platform.platform(),
-        "cpu_count": os.cpu_count(),
-        "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
-        "pinned_cpu": pinned,
-        "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
-        "jax_version": jax.__version__,
-        "dtype": args.dtype,
-        "quick": args.quick,
-        "problem_set": "atlas_wbc_problems" if real is not None else "wbc_problem",
-        "problem": {
-            "n": n,
-            "m_eq": me,
-            "m_in": mi,
-            "n_bounded": int(np.isfinite(base[0].ub).sum()),
-        },
-        "settings": opts,
-        "fixed_settings": fixed_opts,
-        "real_wbc": real_wbc,
-        "batches": rows,
-        "best_warm_solves_per_s": best,
-        "latency_batch1": lat,
-        "osqp_serial_cpu": osqp_res,
-        "clarabel_serial_cpu_s": clarabel_t,
-        "qpax_version": qpax_version,
-        "targets": {
-            "latency_median_le_200us": lat["warm_compiled"]["median_us"] <= 200.0,
-            "solves_per_s_ge_1e6": best >= 1e6,
-            "real_wbc_converged_ge_99pct": None
-            if real_wbc is None
-            else real_wbc["cold"]["solved_fraction"] >= 0.99,
-        },
-    }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
+    dump()
     print(f"wrote {out}")
     _plot(result, out.with_suffix(".png"))
     return 0
@@ -432,30 +504,40 @@ def _plot(res, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    B = [r["batch"] for r in res["batches"]]
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    ax.loglog(B, [r["cold"]["solves_per_s"] for r in res["batches"]], "o-", label="jaxloco.qp cold")
-    ax.loglog(B, [r["warm"]["solves_per_s"] for r in res["batches"]], "s-", label="jaxloco.qp warm")
-    fx = res["fixed_settings"]["max_iter"]
-    ax.loglog(
-        B,
-        [r["fixed_warm"]["solves_per_s"] for r in res["batches"]],
-        "d-",
-        label=f"jaxloco.qp warm, fixed {fx} it",
-    )
-    if all("qpax" in r for r in res["batches"]):
-        ax.loglog(B, [r["qpax"]["solves_per_s"] for r in res["batches"]], "^-", label="qpax (PDIP)")
-    if res["osqp_serial_cpu"]:
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.2), width_ratios=[1.6, 1])
+    rows = sorted(res["batches"], key=lambda r: r["batch"])
+    marks = {"cold": "o-", "warm": "s-", "fixed_cold": "v--", "fixed_warm": "d--", "qpax": "^:"}
+    for m, style in marks.items():
+        pts = [(r["batch"], r[m]["solves_per_s"]) for r in rows if m in r]
+        if pts:
+            label = "qpax (PDIP)" if m == "qpax" else f"jaxloco.qp {m}"
+            ax.loglog(*zip(*pts, strict=True), style, label=label)
+    osqp = res.get("osqp_serial_cpu")
+    if osqp:
+        ax.axhline(1 / osqp["warm_solve_s"], color="k", ls="--", lw=0.8, label="OSQP warm, 1 CPU")
+    if res.get("clarabel_serial_cpu_s"):
         ax.axhline(
-            1 / res["osqp_serial_cpu"]["warm_solve_s"], color="k", ls="--", label="OSQP warm, 1 CPU"
+            1 / res["clarabel_serial_cpu_s"], color="gray", ls=":", lw=0.8, label="Clarabel, 1 CPU"
         )
-    if res["clarabel_serial_cpu_s"]:
-        ax.axhline(1 / res["clarabel_serial_cpu_s"], color="gray", ls=":", label="Clarabel, 1 CPU")
     ax.set_xlabel("batch size")
     ax.set_ylabel("solves / s")
-    ax.set_title(f"WBC QP (n={res['problem']['n']}), {res['device']}, {res['dtype']}")
+    ax.set_title(f"WBC QP (n={res['problem']['n']}), {res['device']}, {res['dtype']}", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
+    lat = res.get("latency_batch1", {})
+    names = [k for k in lat if "median_us" in lat[k]]
+    if names:
+        med = [lat[k]["median_us"] for k in names]
+        p99 = [lat[k]["p99_us"] for k in names]
+        y = np.arange(len(names))
+        ax2.barh(y, p99, color="#cccccc", label="p99")
+        ax2.barh(y, med, color="#4477aa", label="median")
+        ax2.axvline(200, color="r", ls="--", lw=0.8, label="200 µs target")
+        if osqp:
+            ax2.axvline(osqp["warm_solve_s"] * 1e6, color="k", ls=":", lw=0.8, label="OSQP warm")
+        ax2.set_yticks(y, names, fontsize=7)
+        ax2.set_xlabel("batch-1 latency (µs)")
+        ax2.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     print(f"wrote {path}")

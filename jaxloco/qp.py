@@ -39,18 +39,32 @@ written for ``jit``/``vmap``:
 Measured with ``experiments/bench_qp.py`` (float32, tol 1e-4 relative; docs/qp.md has
 the tables): on 64 real Atlas WBC QPs (``_qp_problems.atlas_wbc_problems``: n = 68, 6
 equalities, 32 bounded contact weights) every cold solve converged, in 22 iterations
-median (max 41), and every warm start from the previous tick in 12 (max 16), objectives
-within 7e-6 of Clarabel (the previous revision: 5.6 % converged in 100 iterations on an
+median (max 41), and every warm start from the previous tick in 12 (max 15), objectives
+within 7e-6 of Clarabel (the first revision: 5.6 % converged in 100 iterations on an
 H100). Why ADMM and not an interior point: each interior-point iteration factorises an
-n×n and an m×m matrix (qpax 0.1.4, the batched JAX PDIP, took 50 of them and was 8×
-slower at batch 1 and 14× at batch 16 on the CPU in the same run), the ADMM factorises
-once per ρ and iterates with matrix-vector products (~0.3 µs each at n = 68 on CPU),
-which is what a GPU batches well, and it is the method that gains from warm starting.
-Under ``vmap`` the ``while_loop`` runs until the slowest problem of the batch stops
-(finished problems are frozen) and each ρ stage refactorises the whole batch;
+n×n and an m×m matrix (qpax 0.1.4, the batched JAX PDIP, took 50 of them and was ≥ 3.7×
+slower than every jaxloco mode at batch 1…128 on the CPU in the same run), the
+ADMM factorises once per ρ and iterates with matrix-vector products (~2 µs per step at
+n = 68 on CPU), which is what a GPU batches well, and it is the method that gains from
+warm starting. Under ``vmap`` the ``while_loop`` runs until the slowest problem of the
+batch stops (finished problems are frozen) and each ρ stage refactorises the whole batch;
 ``fixed_iterations=True`` with ``max_rho_updates=0`` and ``polish=False`` makes a
 batched warm-started solve one factorisation plus ``max_iter`` batched GEMVs (30 warm
 steps solved all 64 real QPs).
+
+CPU latency (one problem, the default while loop): a warm solve inside a jitted loop
+(``lax.scan`` of 64 real QPs) took 187–276 µs median on 2 shared cores (load 3–5, four
+runs), against 403 µs for the previous revision side by side in one process (234 µs
+now). At batch 1 on XLA CPU the time goes to op count and LAPACK, not flops: the
+explicit KKT inverse (Cholesky
+15 µs, ``L⁻¹`` 12 µs from a right-sided triangular solve, 35 µs from the left-sided one,
+``L⁻ᵀL⁻¹`` 8 µs), Ruiz (2.5 µs a pass; 5 passes give the iteration counts of 10 on the
+real, WBC-like and random test sets), ~2 µs per ADMM step, a few µs per convergence
+check (the certificates are evaluated only when the iterate has not converged), and the
+unscaled report. Steps inlined into the large top-level computation ran ~2× slower than
+the same steps in a loop of two or more trips, so on CPU the step loop keeps ≥ 2 trips.
+Called from Python instead, a compiled solve adds ~100–200 µs of dispatch (11 output
+and 19 input buffers): a controller should jit its whole tick.
 
 Warm start: pass the previous tick's solution, ``solve(..., init=previous)``; its
 ``x``, the duals ``y, z, w`` and the penalty ``rho`` are reused (a non-finite ``init``
@@ -194,8 +208,10 @@ def _kkt_operator(Ps, As, Gs, Bs, rv, reg):
     K0 = Ps + jnp.diag(reg + rb * Bs * Bs)
     if mi:
         K0 = K0 + Gs.T @ (rg[:, None] * Gs)
-    L = jnp.linalg.cholesky(K0)
-    Linv = jax.lax.linalg.triangular_solve(L, jnp.eye(n, dtype=dt), left_side=True, lower=True)
+    # K0 is symmetric by construction (no symmetrising pass); L⁻¹ from the right-sided
+    # solve X L = I: on XLA CPU ~15 µs faster at n = 68 than the left-sided one.
+    L = jax.lax.linalg.cholesky(K0, symmetrize_input=False)
+    Linv = jax.lax.linalg.triangular_solve(L, jnp.eye(n, dtype=dt), left_side=False, lower=True)
     K0inv = Linv.T @ Linv
     if me == 0:
         return K0inv, K0
@@ -222,10 +238,10 @@ def _solve_core(s: _Settings, P, q, A, b, G, h, lb, ub, x0, y0, rho0, prm):
     finfo = jnp.finfo(dt)
 
     # ---- input validity: NaN anywhere, Inf in P, q, A, b, G, or wrong-signed Inf bounds.
-    fin = [jnp.all(jnp.isfinite(a)) for a in (P, q, A, b, G)]
-    nan = [~jnp.any(jnp.isnan(a)) for a in (h, lb, ub)]
-    ok_sign = ~jnp.any(h == -jnp.inf) & ~jnp.any(lb == jnp.inf) & ~jnp.any(ub == -jnp.inf)
-    valid = jnp.all(jnp.stack(fin + nan)) & ok_sign
+    # (One reduction over all flags: on XLA CPU each small reduction costs ~1 µs.)
+    bad = [~jnp.isfinite(a).ravel() for a in (P, q, A, b, G)]
+    bad += [jnp.isnan(h) | (h == -jnp.inf), jnp.isnan(lb) | (lb == jnp.inf)]
+    valid = ~jnp.any(jnp.concatenate(bad + [jnp.isnan(ub) | (ub == -jnp.inf)]))
     z0 = lambda a: jnp.where(jnp.isfinite(a), a, 0.0)
     P, q, A, b, G = (z0(a) for a in (P, q, A, b, G))
     P = 0.5 * (P + P.T)
@@ -304,20 +320,16 @@ def _solve_core(s: _Settings, P, q, A, b, G, h, lb, ub, x0, y0, rho0, prm):
         yb = y[me:] + rb * (zr - zb)
         return x_new, jnp.concatenate([bs, zb]), jnp.concatenate([y_eq, yb])
 
+    inv_E, inv_D = 1.0 / E, 1.0 / D
+    q_nrm = jnp.max(jnp.abs(qs * inv_D))
+
     def residuals(x, z, y):
         Cx, Px, CTy = Cf(x), Ps @ x, CT(y)
-        r_p = jnp.max(jnp.abs((Cx - z) / E), initial=0.0)
-        r_d = jnp.max(jnp.abs((Px + qs + CTy) / D)) / c
-        n_p = jnp.maximum(
-            jnp.max(jnp.abs(Cx / E), initial=0.0), jnp.max(jnp.abs(z / E), initial=0.0)
-        )
-        n_d = (
-            jnp.maximum(
-                jnp.maximum(jnp.max(jnp.abs(Px / D)), jnp.max(jnp.abs(CTy / D))),
-                jnp.max(jnp.abs(qs / D)),
-            )
-            / c
-        )
+        # One stacked reduction per space: on XLA CPU each small reduction costs ~1 µs.
+        mp = jnp.max(jnp.abs(jnp.stack([Cx - z, Cx, z])) * inv_E, axis=1)
+        md = jnp.max(jnp.abs(jnp.stack([Px + qs + CTy, Px, CTy])) * inv_D, axis=1)
+        r_p, n_p = mp[0], jnp.maximum(mp[1], mp[2])
+        r_d, n_d = md[0] / c, jnp.maximum(jnp.maximum(md[1], md[2]), q_nrm) / c
         return r_p, r_d, tol + tol * n_p, tol + tol * n_d, n_p, n_d
 
     def primal_infeasible(dy):
@@ -349,27 +361,41 @@ def _solve_core(s: _Settings, P, q, A, b, G, h, lb, ub, x0, y0, rho0, prm):
         # compiled graph (and compile time) stays bounded for long fixed-iteration runs.
         if k <= 0:
             return st
-        u = max(1, min(k, s.check_every))
-        return jax.lax.fori_loop(0, k, lambda _, st: step(Kop, rv, st), st, unroll=u)
+        # Steps inlined into a large computation (a loop of one trip, or an unrolled
+        # remainder) ran ~2× slower on XLA CPU than the same steps as a loop body of two
+        # or more trips (measured: 20 fixed steps 260 µs as 10 + 9 inline + 1, 160 µs as
+        # loops): the unroll u leaves at least two trips, the remainder is a loop too.
+        body = lambda _, st: step(Kop, rv, st)
+        if jax.default_backend() != "cpu":  # each trip syncs with the host: fewest trips
+            return jax.lax.fori_loop(0, k, body, st, unroll=max(1, min(k, s.check_every)))
+        u = max(1, min(s.check_every, k // 2))
+        st = jax.lax.fori_loop(0, k - k % u, body, st, unroll=u)
+        r = k % u
+        if r == 1:
+            st = step(Kop, rv, st)
+        elif r > 1:
+            st = jax.lax.fori_loop(0, r, body, st)
+        return st
 
     def classify(st, prev, rho):
         """Status after a step from ``prev`` to ``st`` and the residual-balancing ρ."""
         x, z, y = st
         r_p, r_d, e_p, e_d, n_p, n_d = residuals(x, z, y)
         finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y)) & jnp.all(jnp.isfinite(z))
-        status = jnp.where(
-            ~finite,
-            NUMERICAL_ERROR,
-            jnp.where(
-                (r_p <= e_p) & (r_d <= e_d),
-                SOLVED,
-                jnp.where(
-                    primal_infeasible(y - prev[2]),
-                    PRIMAL_INFEASIBLE,
-                    jnp.where(dual_infeasible(x - prev[0]), DUAL_INFEASIBLE, UNSOLVED),
-                ),
-            ),
-        ).astype(jnp.int32)
+        conv = (r_p <= e_p) & (r_d <= e_d)
+
+        def certificates():
+            return jnp.where(
+                primal_infeasible(y - prev[2]),
+                PRIMAL_INFEASIBLE,
+                jnp.where(dual_infeasible(x - prev[0]), DUAL_INFEASIBLE, UNSOLVED),
+            ).astype(jnp.int32)
+
+        # The certificates only for an unconverged, finite iterate (a real branch unbatched;
+        # under vmap both sides run, as before).
+        cert = jax.lax.cond(conv | ~finite, lambda: jnp.int32(UNSOLVED), certificates)
+        status = jnp.where(~finite, NUMERICAL_ERROR, jnp.where(conv, SOLVED, cert))
+        status = status.astype(jnp.int32)
         # OSQP residual balancing: ask for a new ρ when it is off by more than 5×.
         ratio = (r_p / jnp.maximum(n_p, 1e-30)) / jnp.maximum(r_d / jnp.maximum(n_d, 1e-30), 1e-30)
         rho_new = jnp.clip(rho * jnp.sqrt(ratio), _RHO_MIN, _RHO_MAX)
@@ -455,25 +481,26 @@ def _solve_core(s: _Settings, P, q, A, b, G, h, lb, ub, x0, y0, rho0, prm):
         iters = k * s.check_every
     status = jnp.where(status == UNSOLVED, MAX_ITER, status)
 
-    r_p, r_d, e_p, e_d, _, _ = residuals(x, z, y)
-    err = jnp.maximum(r_p / e_p, r_d / e_d)
     if s.polish:
         # Only a solve that ran out of iterations is polished (a real branch unbatched;
         # under vmap both sides run, so batched callers may prefer polish=False).
-        xp, zp, yp, errp = jax.lax.cond(
-            status == MAX_ITER,
-            lambda: _polish(
+        def polished():
+            r_p, r_d, e_p, e_d, _, _ = residuals(x, z, y)
+            err = jnp.maximum(r_p / e_p, r_d / e_d)
+            xp, zp, yp, errp = _polish(
                 s, x, z, y, ls, us, is_eq, me, qs, Cf, Cbf, CbT, kkt, residuals, E, c, dt
-            ),
-            lambda: (x, z, y, jnp.asarray(jnp.inf, dt)),
+            )
+            # Check the candidate itself: under vmap, XLA CPU's vectorised max/maximum drop
+            # NaN (batch >= ~50), so a NaN polish can report errp = 0 and be taken.
+            ok_p = jnp.all(jnp.isfinite(xp)) & jnp.all(jnp.isfinite(yp)) & jnp.all(~jnp.isnan(zp))
+            take = ok_p & (errp < err)
+            new = tuple(jnp.where(take, a, b_) for a, b_ in ((xp, x), (zp, z), (yp, y)))
+            err = jnp.where(take, errp, err)
+            return *new, jnp.where(err <= 1.0, SOLVED, MAX_ITER).astype(jnp.int32)
+
+        x, z, y, status = jax.lax.cond(
+            status == MAX_ITER, polished, lambda: (x, z, y, status.astype(jnp.int32))
         )
-        # Check the candidate itself: under vmap, XLA CPU's vectorised max/maximum drop NaN
-        # (batch >= ~50), so a NaN polish can report errp = 0 and be taken.
-        ok_p = jnp.all(jnp.isfinite(xp)) & jnp.all(jnp.isfinite(yp)) & jnp.all(~jnp.isnan(zp))
-        take = ok_p & (errp < err) & ((status == SOLVED) | (status == MAX_ITER))
-        x, z, y = (jnp.where(take, a, b_) for a, b_ in ((xp, x), (zp, z), (yp, y)))
-        err = jnp.where(take, errp, err)
-        status = jnp.where((status == MAX_ITER) & (err <= 1.0), SOLVED, status)
 
     # ---- unscale, report
     xu = D * x
@@ -657,7 +684,7 @@ def solve(
     sigma: float | None = None,
     alpha: float = 1.6,
     check_every: int = 10,
-    scaling_iters: int = 10,
+    scaling_iters: int = 5,
     adaptive_rho: bool = True,
     max_rho_updates: int = 3,
     polish: bool = True,
@@ -689,7 +716,9 @@ def solve(
         rho, sigma, alpha: ADMM penalty (initial), proximal weight (default 1e-6 in
             float64, 1e-4 in float32), relaxation.
         check_every: iterations between convergence checks / ρ updates.
-        scaling_iters: Ruiz equilibration passes (0 disables scaling).
+        scaling_iters: Ruiz equilibration passes (0 disables scaling; 5 and 10 gave the
+            same iteration counts on the real Atlas QPs and on random WBC-like and
+            generic QPs, in float32 and float64; 5 is ~12 µs cheaper on CPU).
         adaptive_rho: re-estimate ρ by residual balancing (refactorises when it moves 5×).
         max_rho_updates: at most this many ρ updates (refactorisations) per solve.
         polish: if the ADMM stops at ``max_iter``, refine its estimate on the active set

@@ -20,6 +20,8 @@ _WARM_MEDIAN_IT = 20  # warm start from the previous tick (measured 11)
 _OBJ_REL = 1e-4  # float32 objective vs Clarabel (float64), relative
 _N_PROB = 16
 _FIXED_IT = 200  # fixed-iteration steps for random n = 8 QPs at tol 1e-7 (float64)
+_ODD_IT = 23  # = 2 trips unrolled by 10 + a remainder loop of 2 + the last step
+_SAME_ITERATE = 1e-12  # float64: the same steps in another loop structure
 
 
 def _clarabel_obj(P, q, A, b, lb, ub, n_eq=None):
@@ -85,3 +87,18 @@ def test_fixed_iterations_mode_is_honest():
         assert not np.any(np.asarray(few.converged))
         with pytest.raises(ValueError, match="fixed_iterations"):
             qp.solve(*batch, max_iter=2.5, fixed_iterations=True)
+
+
+def test_fixed_iterations_count_independent_of_unrolling():
+    """The step loop is split into unrolled trips plus a remainder (XLA CPU runs inlined
+    steps slowly): any split must run exactly max_iter steps, i.e. the same iterate."""
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(7)
+        probs = [random_qp(rng, 8, 2, 3) for _ in range(2)]
+        batch = [jnp.asarray(np.stack(a)) for a in zip(*probs, strict=True)]
+        kw = dict(tol=1e-12, max_iter=_ODD_IT, fixed_iterations=True, polish=False)
+        xs = [np.asarray(qp.solve(*batch, check_every=ce, **kw).x) for ce in (1, 10)]
+        for x in xs[1:]:
+            np.testing.assert_allclose(x, xs[0], rtol=0, atol=_SAME_ITERATE)
+        one_more = np.asarray(qp.solve(*batch, check_every=10, **dict(kw, max_iter=_ODD_IT + 1)).x)
+        assert np.max(np.abs(one_more - xs[0])) > 1e3 * _SAME_ITERATE  # it is one step later
