@@ -303,6 +303,13 @@ def main(argv=None) -> int:
     # quantities, then the rest of the batch sweep.
     steps = {"atlas": [], "humanoid": []}
     result["step_jax"] = steps
+    result["skipped"] = skipped
+
+    def save() -> None:
+        """Rewrite the JSON (after every item: a run cut short still leaves its data)."""
+        result["wall_s"] = time.perf_counter() - t_start
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=2))
 
     def step_at(b: int, humanoid: bool = True) -> None:
         for name, mj_model, key in (("atlas", atlas_mj, "stand"), ("humanoid", humanoid_mj, None)):
@@ -313,6 +320,7 @@ def main(argv=None) -> int:
                 continue
             r = bench_step(mj_model, key, b, n_steps)
             steps[name].append(r)
+            save()
             print(f"mjx.step {name:9s} batch {b:>6}: {r['steps_per_s']:10.3g} steps/s")
 
     # 1. plain mjx.step, Atlas vs MJX's humanoid, at the main batch
@@ -327,6 +335,7 @@ def main(argv=None) -> int:
                 skipped.append(f"stages {name}")
                 continue
             result["stages"][name] = bench_stages(mj_model, key, var_batch)
+            save()
 
     # 3. solver settings and model variants, Atlas at the main batch
     it1 = dict(iterations=1, ls_iterations=4)
@@ -359,6 +368,7 @@ def main(argv=None) -> int:
             r = {"error": f"{type(e).__name__}: {e}"}
         r["label"] = label
         result["variants"]["results"].append(r)
+        save()
         print(f"variant {label:30s}: {r.get('steps_per_s', float('nan')):10.3g} steps/s")
 
     # 4. the best setting at larger batches (does throughput still grow past 8192?)
@@ -370,11 +380,13 @@ def main(argv=None) -> int:
             r = bench_step(_variant(atlas_mj, **it1), "stand", b, n_steps)
             r["label"] = f"iterations=1,ls=4 batch {b}"
             result["variants"]["results"].append(r)
+            save()
             print(f"variant {r['label']:30s}: {r['steps_per_s']:10.3g} steps/s")
 
     # 5. rigid-body quantities
     if "quantities" in parts:
         result["quantities"] = bench_quantities(atlas, q_batches, deadline, skipped)
+        save()
         print(f"quantities single call: {result['quantities']['single_call_us']:.1f} us")
 
     # 6. the rest of the batch sweep (humanoid only at the smallest and largest batch)
@@ -405,17 +417,14 @@ def main(argv=None) -> int:
                 try:
                     r = bench_step(mj_model, key, b, n_steps, impl="warp")
                     steps_warp[name].append(r)
+                    save()
                     print(f"warp {name} batch {b}: {r['steps_per_s']:.3g} steps/s")
                 except Exception as e:  # noqa: BLE001 - record and go on
                     steps_warp[name].append({"batch": b, "error": f"{type(e).__name__}: {e}"})
                     print(f"warp {name} batch {b}: {type(e).__name__}: {e}")
     result["step_warp"] = steps_warp
     result["parts"] = sorted(parts)
-    result["skipped"] = skipped
-    result["wall_s"] = time.perf_counter() - t_start
-
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2))
+    save()
     _plot(result, args.out.with_suffix(".png"))
     print(f"wrote {args.out}")
     return 0
