@@ -220,22 +220,14 @@ def _plot(path, doc):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    c = [r for r in doc["learning_curve"] if "eval_episode_reward" in r]
-    if c:
-        ax.plot(
-            [r["env_steps"] for r in c],
-            [r["eval_episode_reward"] for r in c],
-            "o-",
-            label="evaluation (deterministic)",
-        )
-    t = doc["training_curve"]
-    if t:
-        ax.plot(
-            [r["env_steps"] for r in t],
-            [r["train_episode_reward"] for r in t],
-            ".-",
-            label="training episodes (last 100, stochastic)",
-        )
+    evals = [r for r in doc["learning_curve"] if "eval_episode_reward" in r]
+    series = (
+        (evals, "eval_episode_reward", "o-", "evaluation (deterministic)"),
+        (doc["training_curve"], "train_episode_reward", ".-", "training episodes (last 100)"),
+    )
+    for rows, key, style, label in series:
+        if rows:
+            ax.plot([r["env_steps"] for r in rows], [r[key] for r in rows], style, label=label)
     ax.axhline(doc["env_config"]["episode_length"], color="k", ls=":", lw=0.8)
     ax.legend(fontsize=8)
     ax.set_xlabel("environment steps")
