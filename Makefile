@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
 
-.PHONY: demo test test-slow test-all bench lint format venv clean gpu-wheels warp-parts
+.PHONY: demo test test-slow test-all bench lint format venv clean gpu-wheels warp-parts warp
 
 venv: $(STAMP)
 
@@ -38,6 +38,10 @@ lint: $(STAMP)
 format: $(STAMP)
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
+
+# Optional: MJX's Warp implementation (impl="warp"; tests/test_sim_warp.py runs under test-slow).
+warp: $(STAMP)
+	$(PY) -m pip install -q -c constraints.txt -e '.[full,dev,warp]'
 
 # Wheels for the GPU machine (cp312, no network there): see README "GPU".
 GPU_WHEELS := mujoco==3.17.0 mujoco-mjx==3.17.0 brax==0.14.2 gymnasium==1.4.0 jaxopt==0.8.5 \

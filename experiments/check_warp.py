@@ -1,4 +1,4 @@
-"""Check MJX's Warp implementation against its JAX implementation on Atlas (GPU only).
+"""Check MJX's Warp implementation against its JAX implementation on Atlas.
 
 Two comparisons, written to JSON:
 
@@ -8,14 +8,16 @@ Two comparisons, written to JSON:
    drive) with pelvis pushes, simulated with ``impl="jax"`` and ``impl="warp"``; fall
    flags, CoM errors and the final CoM difference per world.
 
-Usage (on the device machine, with warp-lang installed)::
+Needs warp-lang (``make warp``); runs on a CUDA GPU, or on the CPU with Warp's CPU kernels.
+Usage::
 
-    python experiments/check_warp.py --out results/check_warp.json
+    python experiments/check_warp.py --out results/check_warp.json [--batch 64 --steps 500]
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import sys
 import time
@@ -97,9 +99,10 @@ def main(argv=None) -> int:
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--steps", type=int, default=500, help="closed-loop ticks (2 ms each)")
     args = p.parse_args(argv)
-    if jax.default_backend() != "gpu":
-        print("check_warp needs a CUDA GPU", file=sys.stderr)
+    if importlib.util.find_spec("warp") is None:
+        print("check_warp needs warp-lang (make warp)", file=sys.stderr)
         return 2
+    t_start = time.perf_counter()
     robot = rb.load("atlas")
     dev = jax.devices()[0]
     result = {"device": f"{jax.default_backend()}: {dev.device_kind}", "jax": jax.__version__}
@@ -108,6 +111,7 @@ def main(argv=None) -> int:
     args.out.write_text(json.dumps(result, indent=2))
     print(json.dumps(result["step"]))
     result["closed_loop"] = closed_loop_agreement(robot, args.batch, args.steps)
+    result["wall_s"] = time.perf_counter() - t_start
     args.out.write_text(json.dumps(result, indent=2))
     print(json.dumps(result["closed_loop"]))
     return 0

@@ -9,8 +9,8 @@ and any scheduled push (an external force on the pelvis), and finishes the MJX s
 (2 ms for Atlas, i.e. 500 Hz control as in the thesis). Ticks are a ``lax.scan``; worlds
 are ``vmap``-ped. MuJoCo's JAX implementation (differentiable) is the default;
 ``impl="warp"`` uses MJX's Warp implementation (faster, not differentiable; needs the
-``warp-lang`` package, which is not installed here, and a controller with
-``reuse_data=False``).
+``warp-lang`` package, an optional extra: ``make warp``; CUDA GPU or CPU), and a
+controller with ``reuse_data=False``).
 
 Logs are recorded every ``log_every`` ticks on request (:class:`SimLog`); per-world
 summaries (falls, CoM error, QP failures, torque saturation, friction-cone violation) are
@@ -196,11 +196,16 @@ def sim_model(robot: rb.Robot, impl: str = "jax") -> mjx.Model:
     if importlib.util.find_spec("warp") is None:
         raise ValueError(
             "impl='warp' needs the warp-lang package (MJX bundles MuJoCo Warp but not Warp "
-            "itself; GPU only), which is not installed; use impl='jax'"
+            "itself; `make warp`), which is not installed; use impl='jax'"
         )
-    if jax.default_backend() != "gpu":
-        raise ValueError("impl='warp' runs on a CUDA GPU only; use impl='jax' here")
-    return mjx.put_model(robot.mj_model, impl="warp")
+    from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+
+    m = mjx.put_model(robot.mj_model, impl="warp")
+    # The model runs few solver iterations by design (500 Hz); keep Warp's other overflow
+    # warnings (contact and constraint buffers) but not the per-step iteration notice.
+    opt = m.opt._impl
+    quiet = int(opt.warn_overflow) & ~int(OverflowType.ITERATIONS)
+    return m.replace(opt=m.opt.replace(_impl=opt.replace(warn_overflow=quiet)))
 
 
 def batch_params(params, batch: int):
@@ -405,7 +410,7 @@ def simulate(
       disturbances: optional :class:`Disturbances` with batch ``B`` (pelvis pushes).
       params: controller parameters with a leading batch axis ``B`` (default: the
         controller's defaults for every world, see :func:`batch_params`).
-      impl: ``"jax"`` (default, differentiable) or ``"warp"`` (needs ``warp-lang``, GPU;
+      impl: ``"jax"`` (default, differentiable) or ``"warp"`` (needs ``warp-lang``;
         then ``initial_data`` comes from :func:`initial_data` with
         ``model=sim_model(robot, "warp")``).
       log_every: record a :class:`SimLog` entry every this many ticks (0: no log);
