@@ -429,6 +429,11 @@ def simulate(
         raise ValueError(
             f"initial_data must carry a batch axis, qpos (B, nq); got {initial_data.qpos.shape}"
         )
+    if (type(initial_data._impl).__name__ == "DataWarp") != (impl == "warp"):
+        raise ValueError(
+            f"initial_data does not match impl={impl!r}: build it with "
+            "initial_data(robot, B, model=sim_model(robot, impl))"
+        )
     batch = initial_data.qpos.shape[0]
     dt = initial_data.qvel.dtype
     if disturbances is None:

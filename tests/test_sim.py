@@ -209,6 +209,8 @@ def test_bad_inputs():
         StandingController(robot, solver="gurobi")
     with pytest.raises(ValueError):
         sim.make_simulator(robot, StandingController(robot), 10, impl="warp")  # reuse_data
+    with pytest.raises(ValueError, match="does not match impl"):  # JAX data, Warp simulation
+        sim.simulate(robot, StandingController(robot, reuse_data=False), d0, 10, impl="warp")
     bad = dict(
         batch=1,
         duration=1.0,
