@@ -50,7 +50,9 @@ warm starting. Under ``vmap`` the ``while_loop`` runs until the slowest problem 
 batch stops (finished problems are frozen) and each ρ stage refactorises the whole batch;
 ``fixed_iterations=True`` with ``max_rho_updates=0`` and ``polish=False`` makes a
 batched warm-started solve one factorisation plus ``max_iter`` batched GEMVs (30 warm
-steps solved all 64 real QPs).
+steps solved all 64 real QPs). On one H100 (256 real QPs tiled to the batch) that mode
+gives 6.3e5 solves/s at batch 65536 (warm while loop 3.5e5, cold 2.3e5, all 100 %
+solved but 1 of 256 in the fixed mode), against 4.7e4 for qpax, which converged on none.
 
 CPU latency (one problem, the default while loop): a warm solve inside a jitted loop
 (``lax.scan`` of 64 real QPs) took 187–276 µs median on 2 shared cores (load 3–5, four
