@@ -55,9 +55,9 @@ gives 6.3e5 solves/s at batch 65536 (warm while loop 3.5e5, cold 2.3e5, all 100 
 solved but 1 of 256 in the fixed mode), against 4.7e4 for qpax, which converged on none.
 
 CPU latency (one problem, the default while loop): a warm solve inside a jitted loop
-(``lax.scan`` of 64 real QPs) took 187–276 µs median on 2 shared cores (load 3–5, four
-runs), against 403 µs for the previous revision side by side in one process (234 µs
-now). At batch 1 on XLA CPU the time goes to op count and LAPACK, not flops: the
+(``lax.scan`` of 64 real QPs) took 170–181 µs median on the idle 2-core machine (three
+runs) and 187–276 µs under the load of parallel jobs, against 403 µs for the previous
+revision side by side in one process (234 µs now). At batch 1 on XLA CPU the time goes to op count and LAPACK, not flops: the
 explicit KKT inverse (Cholesky
 15 µs, ``L⁻¹`` 12 µs from a right-sided triangular solve, 35 µs from the left-sided one,
 ``L⁻ᵀL⁻¹`` 8 µs), Ruiz (2.5 µs a pass; 5 passes give the iteration counts of 10 on the
