@@ -43,7 +43,7 @@ median (max 41), and every warm start from the previous tick in 12 (max 15), obj
 within 7e-6 of Clarabel (the first revision: 5.6 % converged in 100 iterations on an
 H100). Why ADMM and not an interior point: each interior-point iteration factorises an
 n×n and an m×m matrix (qpax 0.1.4, the batched JAX PDIP, took 50 of them and was ≥ 3.7×
-slower than every jaxloco mode at batch 1…128 on the CPU in the same run), the
+slower than every jaxloco mode at batch 1…128 on the loaded CPU, ≥ 7.4× idle), the
 ADMM factorises once per ρ and iterates with matrix-vector products (~2 µs per step at
 n = 68 on CPU), which is what a GPU batches well, and it is the method that gains from
 warm starting. Under ``vmap`` the ``while_loop`` runs until the slowest problem of the
@@ -57,16 +57,16 @@ solved but 1 of 256 in the fixed mode), against 4.7e4 for qpax, which converged 
 CPU latency (one problem, the default while loop): a warm solve inside a jitted loop
 (``lax.scan`` of 64 real QPs) took 170–181 µs median on the idle 2-core machine (three
 runs) and 187–276 µs under the load of parallel jobs, against 403 µs for the previous
-revision side by side in one process (234 µs now). At batch 1 on XLA CPU the time goes to op count and LAPACK, not flops: the
-explicit KKT inverse (Cholesky
-15 µs, ``L⁻¹`` 12 µs from a right-sided triangular solve, 35 µs from the left-sided one,
-``L⁻ᵀL⁻¹`` 8 µs), Ruiz (2.5 µs a pass; 5 passes give the iteration counts of 10 on the
-real, WBC-like and random test sets), ~2 µs per ADMM step, a few µs per convergence
-check (the certificates are evaluated only when the iterate has not converged), and the
-unscaled report. Steps inlined into the large top-level computation ran ~2× slower than
-the same steps in a loop of two or more trips, so on CPU the step loop keeps ≥ 2 trips.
-Called from Python instead, a compiled solve adds ~100–200 µs of dispatch (11 output
-and 19 input buffers): a controller should jit its whole tick.
+revision side by side in one process (234 µs now). At batch 1 on XLA CPU the time goes to
+op count and LAPACK, not flops: the explicit KKT inverse (Cholesky 15 µs, ``L⁻¹`` 12 µs
+from a right-sided triangular solve, 35 µs from the left-sided one, ``L⁻ᵀL⁻¹`` 8 µs),
+Ruiz (2.5 µs a pass; 5 passes give the iteration counts of 10 on the real, WBC-like and
+random test sets), ~2 µs per ADMM step, a few µs per convergence check (the certificates
+are evaluated only when the iterate has not converged), and the unscaled report. Steps
+inlined into the large top-level computation ran ~2× slower than the same steps in a loop
+of two or more trips, so on CPU the step loop keeps ≥ 2 trips. Called from Python
+instead, a compiled solve adds ~100–200 µs of dispatch (11 output and 19 input buffers):
+a controller should jit its whole tick.
 
 Warm start: pass the previous tick's solution, ``solve(..., init=previous)``; its
 ``x``, the duals ``y, z, w`` and the penalty ``rho`` are reused (a non-finite ``init``
