@@ -608,8 +608,35 @@ def _minlp_values(problem, seq, dt, cv, rv, pv, fv) -> dict:
 
 
 class _StagedSolve:
-    """Stage logic shared by the fixed-sequence NLPs (needs ``solve``, ``initial_guess``,
-    ``lbg``, ``ubg`` and the row names ``_gname``)."""
+    """Solve and stage logic shared by the fixed-sequence NLPs (needs ``_ipopt``,
+    ``initial_guess``, ``lbx``, ``ubx``, ``lbg``, ``ubg`` and the row names ``_gname``)."""
+
+    def solve(
+        self,
+        x0=None,
+        time_limit: float | None = None,
+        verbose: bool = False,
+        lbg=None,
+        ubg=None,
+        objective: str | None = None,
+        max_iter: int | None = None,
+        options: dict | None = None,
+    ) -> dict:
+        """One Ipopt solve; returns the point, status, iterations, CPU time and violation.
+
+        Args:
+            x0: start point (default :meth:`initial_guess`).
+            time_limit: Ipopt CPU limit (s).
+            lbg, ubg: constraint bounds (default the NLP's own; stages relax them).
+            objective: ``None`` (feasibility) or ``"torque_residual"`` (least squares on
+                the torque balance (5.3), :meth:`torque_residual`).
+            max_iter: Ipopt iteration cap (default ``IPOPT_OPTIONS``).
+            options: further Ipopt options (e.g. ``KINEMATIC_OPTIONS``).
+        """
+        opts = _ipopt_options(verbose, time_limit, objective, max_iter, options)
+        solver, lbg, ubg, p = self._ipopt(objective, opts, lbg, ubg)
+        x0 = self.initial_guess() if x0 is None else x0
+        return _run_ipopt(solver, x0, self.lbx, self.ubx, lbg, ubg, p=p)
 
     def _bounds(self, torque: bool, d_p: float | None):
         lbg, ubg = self.lbg.copy(), self.ubg.copy()
@@ -944,40 +971,17 @@ class SequenceNLP(_StagedSolve):
                         setv(self.q[i, j][idx], cop[i, j, idx[1]])
         return np.clip(x0, self.lbx, self.ubx)
 
-    def solve(
-        self,
-        x0=None,
-        time_limit: float | None = None,
-        verbose: bool = False,
-        lbg=None,
-        ubg=None,
-        objective: str | None = None,
-        max_iter: int | None = None,
-        options: dict | None = None,
-    ) -> dict:
-        """One Ipopt solve; returns the point, status, iterations, CPU time and violation.
-
-        Args:
-            x0: start point (default :meth:`initial_guess`).
-            time_limit: Ipopt CPU limit (s).
-            lbg, ubg: constraint bounds (default the NLP's own; stages relax them).
-            objective: ``None`` (feasibility) or ``"torque_residual"`` (least squares on
-                the torque balance (5.3), :meth:`torque_residual`).
-            max_iter: Ipopt iteration cap (default ``IPOPT_OPTIONS``).
-            options: further Ipopt options (e.g. ``KINEMATIC_OPTIONS``).
-        """
+    def _ipopt(self, objective: str | None, opts: dict, lbg, ubg):
         ca = self._ca
-        lbg = self.lbg if lbg is None else lbg
-        ubg = self.ubg if ubg is None else ubg
-        opts = _ipopt_options(verbose, time_limit, objective, max_iter, options)
-        key = (verbose, objective, tuple(sorted(opts.items())))
+        key = (objective, tuple(sorted(opts.items())))
         if key not in self._solvers:
             f = self.torque_residual() if objective == "torque_residual" else 0
             self._solvers[key] = ca.nlpsol(
                 "seq", "ipopt", {"x": self.x, "f": f, "g": self.gexpr}, opts
             )
-        x0 = self.initial_guess() if x0 is None else x0
-        return _run_ipopt(self._solvers[key], x0, self.lbx, self.ubx, lbg, ubg)
+        lbg = self.lbg if lbg is None else lbg
+        ubg = self.ubg if ubg is None else ubg
+        return self._solvers[key], lbg, ubg, None
 
     def minlp_values(self, xs: np.ndarray) -> dict:
         """Values of every variable of the MINLP (``problem.model``) at the NLP point."""
@@ -1363,19 +1367,7 @@ class _BoundSequence(_StagedSolve):
                 x0[par._i_q[i, j]] = np.broadcast_to(cop[i, j], (4, 2))
         return np.clip(x0, self.lbx, self.ubx)
 
-    def solve(
-        self,
-        x0=None,
-        time_limit: float | None = None,
-        verbose: bool = False,
-        lbg=None,
-        ubg=None,
-        objective: str | None = None,
-        max_iter: int | None = None,
-        options: dict | None = None,
-    ) -> dict:
-        """One Ipopt solve (the arguments of :meth:`SequenceNLP.solve`)."""
-        opts = _ipopt_options(verbose, time_limit, objective, max_iter, options)
+    def _ipopt(self, objective: str | None, opts: dict, lbg, ubg):
         torque = self.torque and objective != "torque_residual"
         solver = self.parent.solver(objective, torque, opts)
         if torque:
@@ -1385,8 +1377,7 @@ class _BoundSequence(_StagedSolve):
             n = len(self._lbg_kin)
             lbg = self._lbg_kin if lbg is None else lbg[:n]
             ubg = self._ubg_kin if ubg is None else ubg[:n]
-        x0 = self.initial_guess() if x0 is None else x0
-        return _run_ipopt(solver, x0, self.lbx, self.ubx, lbg, ubg, p=self.p)
+        return solver, lbg, ubg, self.p
 
     def from_values(self, dt, c, r, p, f) -> np.ndarray:
         """The NLP point of world-frame values ``(dt, c, r, p, f)`` (inverse of :meth:`values`).
