@@ -40,6 +40,7 @@ import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
 from jaxloco import robot as rb  # noqa: E402
+from jaxloco import sim  # noqa: E402
 
 HUMANOID = Path(mjx.__file__).parent / "test_data" / "humanoid" / "humanoid.xml"
 
@@ -126,20 +127,14 @@ def _init_data(mj_model: mujoco.MjModel, m: mjx.Model, batch: int, key_name: str
             return d.replace(qpos=jnp.asarray(qpos, d.qpos.dtype), qvel=qv.astype(d.qvel.dtype))
 
         return jax.vmap(one)(jnp.asarray(qvel))
-    # Warp: buffers shared by all worlds (contacts) are sized for the batch; a vmapped
-    # forward keeps them unbatched (as MJX's own Warp tests build batches).
-    d = mjx.make_data(mj_model, impl="warp", naconmax=WARP_CONTACTS * batch, njmax=WARP_NJMAX)
-
-    def one_warp(qv):
-        dd = d.replace(qpos=jnp.asarray(qpos, d.qpos.dtype), qvel=qv.astype(d.qvel.dtype))
-        return mjx.forward(m, dd)
-
-    return jax.jit(jax.vmap(one_warp))(jnp.asarray(qvel))
+    return sim.warp_data(
+        mj_model, m, qpos, qvel, contacts_per_world=WARP_CONTACTS, njmax=WARP_NJMAX
+    )
 
 
 def bench_step(mj_model, key_name, batch, n_steps, impl="jax"):
     """Steps/s of ``n_steps`` vmapped ``mjx.step`` calls at ``batch`` worlds."""
-    m = mjx.put_model(mj_model, impl=impl) if impl != "jax" else mjx.put_model(mj_model)
+    m = sim.warp_model(mj_model) if impl == "warp" else mjx.put_model(mj_model)
     d = _init_data(mj_model, m, batch, key_name, impl)
     fn = _step_fn(m, n_steps)
     first, best = _time(fn, d, repeats=2)

@@ -26,7 +26,6 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -34,6 +33,9 @@ sys.path.insert(0, str(ROOT))
 from jaxloco import robot as rb  # noqa: E402
 from jaxloco import sim  # noqa: E402
 from jaxloco.control.balance import StandingController  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "experiments"))
+from bench_robot import _step_fn  # noqa: E402  (open-loop scan of vmapped mjx.step)
 
 
 def step_agreement(robot, batch: int, horizons=(10, 50, 250)) -> list[dict]:
@@ -44,17 +46,10 @@ def step_agreement(robot, batch: int, horizons=(10, 50, 250)) -> list[dict]:
     dj = sim.initial_data(robot, batch).replace(qvel=v)
     dw = sim.initial_data(robot, batch, model=mw).replace(qvel=v)
 
-    def run(m, n):
-        def f(d):
-            body = lambda d, _: (jax.vmap(lambda x: mjx.step(m, x))(d), None)  # noqa: E731
-            return jax.lax.scan(body, d, None, length=n)[0]
-
-        return jax.jit(f)
-
     rows = []
     for n in horizons:
-        qj = np.asarray(run(robot.model, n)(dj).qpos)
-        qw = np.asarray(run(mw, n)(dw).qpos)
+        qj = np.asarray(_step_fn(robot.model, n)(dj).qpos)
+        qw = np.asarray(_step_fn(mw, n)(dw).qpos)
         rows.append(
             {
                 "steps": n,

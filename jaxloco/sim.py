@@ -170,21 +170,32 @@ WARP_NJMAX = 128
 
 
 def _warp_initial_data(robot, model, batch, q, v):
-    """Batched Warp data: a vmapped ``mjx.forward`` of one template, so the buffers that
-    MuJoCo Warp shares across worlds keep their unbatched shapes."""
+    qvel = np.zeros((batch, robot.nv)) if v is None else np.broadcast_to(v, (batch, robot.nv))
+    return warp_data(robot.mj_model, model, q, qvel)
+
+
+def warp_data(
+    mj_model,
+    model: mjx.Model,
+    qpos,
+    qvel,
+    *,
+    contacts_per_world: int = WARP_CONTACTS_PER_WORLD,
+    njmax: int = WARP_NJMAX,
+) -> mjx.Data:
+    """Batched data for MJX's Warp implementation at one ``qpos`` and per-world ``qvel``
+    ``(B, nv)``, after forward dynamics: a vmapped ``mjx.forward`` of one template, so the
+    buffers MuJoCo Warp shares across worlds (contacts) keep their unbatched shapes."""
+    qvel = jnp.asarray(qvel)
     template = mjx.make_data(
-        robot.mj_model,
-        impl="warp",
-        naconmax=WARP_CONTACTS_PER_WORLD * batch,
-        njmax=WARP_NJMAX,
+        mj_model, impl="warp", naconmax=contacts_per_world * qvel.shape[0], njmax=njmax
     )
-    qpos = jnp.asarray(q, template.qpos.dtype)
-    qvel = template.qvel if v is None else jnp.asarray(v, template.qvel.dtype)
+    qpos = jnp.asarray(qpos, template.qpos.dtype)
 
-    def one(_):
-        return mjx.forward(model, template.replace(qpos=qpos, qvel=qvel))
+    def one(v):
+        return mjx.forward(model, template.replace(qpos=qpos, qvel=v.astype(template.qvel.dtype)))
 
-    return jax.jit(jax.vmap(one))(jnp.arange(batch))
+    return jax.jit(jax.vmap(one))(qvel)
 
 
 def sim_model(robot: rb.Robot, impl: str = "jax") -> mjx.Model:
@@ -198,11 +209,16 @@ def sim_model(robot: rb.Robot, impl: str = "jax") -> mjx.Model:
             "impl='warp' needs the warp-lang package (MJX bundles MuJoCo Warp but not Warp "
             "itself; `make warp`), which is not installed; use impl='jax'"
         )
+    return warp_model(robot.mj_model)
+
+
+def warp_model(mj_model) -> mjx.Model:
+    """``mjx.put_model(mj_model, impl="warp")`` without Warp's per-step notice that the
+    solver used all its iterations (models here run few by design, 500 Hz); the contact and
+    constraint buffer overflow warnings stay on."""
     from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
 
-    m = mjx.put_model(robot.mj_model, impl="warp")
-    # The model runs few solver iterations by design (500 Hz); keep Warp's other overflow
-    # warnings (contact and constraint buffers) but not the per-step iteration notice.
+    m = mjx.put_model(mj_model, impl="warp")
     opt = m.opt._impl
     quiet = int(opt.warn_overflow) & ~int(OverflowType.ITERATIONS)
     return m.replace(opt=m.opt.replace(_impl=opt.replace(warn_overflow=quiet)))
