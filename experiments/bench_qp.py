@@ -50,7 +50,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-MODES = ("cold", "warm", "fixed_cold", "fixed_warm")
+MODES = ("cold", "warm", "fixed_cold", "fixed_warm", "fixed_warm_generic")
 ITEMS = ("latency", "latency_sync", "osqp", "real_wbc", "sweep")
 
 
@@ -84,6 +84,12 @@ def main(argv=None) -> int:
     ap.add_argument("--real", type=int, default=None, help="number of real Atlas WBC QPs")
     ap.add_argument("--no-real", action="store_true", help="random WBC-like QPs only")
     ap.add_argument("--budget-s", type=float, default=None, help="start no item after this")
+    ap.add_argument(
+        "--diagonal-tail",
+        default="auto",
+        choices=["auto", "0"],
+        help="structure hint for the real WBC QPs (auto: the 32 contact weights; 0: none)",
+    )
     ap.add_argument("--items", default=None, help="comma-separated subset of " + ",".join(ITEMS))
     ap.add_argument(
         "--sync-dispatch", action="store_true", help="jax_cpu_enable_async_dispatch=False"
@@ -117,12 +123,16 @@ def main(argv=None) -> int:
     n_real = 0 if args.no_real else (args.real or (256 if gpu else 64))
 
     dev = jax.devices()[0]
+    # The real WBC QPs have the structure qp.solve(diagonal_tail=...) exploits: the 32
+    # contact weights (the bounded variables, last) have a diagonal, decoupled cost.
+    tail = 0 if args.no_real or args.diagonal_tail == "0" else -1  # -1: set from the data
     opts = dict(tol=args.tol, max_iter=args.max_iter, polish=False)
     k = args.fixed_iters
     fixed_warm = dict(tol=args.tol, max_iter=k, fixed_iterations=True, polish=False,
                       max_rho_updates=0)  # fmt: skip
     fixed_cold = dict(fixed_warm, max_iter=2 * k, max_rho_updates=1)
-    mode_opts = {"cold": opts, "warm": opts, "fixed_cold": fixed_cold, "fixed_warm": fixed_warm}
+    mode_opts = {"cold": opts, "warm": opts, "fixed_cold": fixed_cold, "fixed_warm": fixed_warm,
+                 "fixed_warm_generic": dict(fixed_warm)}  # fmt: skip
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     result = {
@@ -171,6 +181,12 @@ def main(argv=None) -> int:
         problem_set = "wbc_problem"
     n_prob = base.q.shape[0]
     n, me, mi = base.q.shape[1], base.A.shape[1], base.G.shape[1]
+    if tail < 0:
+        tail = int(np.isfinite(base.ub[0]).sum())
+        assert np.isfinite(base.ub[0, n - tail :]).all(), "bounded variables must come last"
+        for o in (opts, fixed_warm, fixed_cold):
+            o["diagonal_tail"] = tail
+    result["diagonal_tail"] = tail
     result["problem_set"] = problem_set
     result["problem_build_s"] = time.perf_counter() - t
     result["problem"] = {
@@ -336,7 +352,7 @@ def main(argv=None) -> int:
             }  # fmt: skip
         else:
             o = mode_opts[mode]
-            if mode.endswith("warm"):
+            if "warm" in mode:
                 if B not in cold_exe:
                     cold_exe[B] = jax.jit(lambda *d: qp.solve(*d, **opts)).lower(*d0).compile()
                 prev = cold_exe[B](*d0)
@@ -506,7 +522,8 @@ def _plot(res, path):
 
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.2), width_ratios=[1.6, 1])
     rows = sorted(res["batches"], key=lambda r: r["batch"])
-    marks = {"cold": "o-", "warm": "s-", "fixed_cold": "v--", "fixed_warm": "d--", "qpax": "^:"}
+    marks = {"cold": "o-", "warm": "s-", "fixed_cold": "v--", "fixed_warm": "d--",
+             "fixed_warm_generic": "x:", "qpax": "^:"}  # fmt: skip
     for m, style in marks.items():
         pts = [(r["batch"], r[m]["solves_per_s"]) for r in rows if m in r]
         if pts:

@@ -162,6 +162,7 @@ class _Settings(NamedTuple):
     polish_iters: int
     refine: int  # iterative-refinement steps per ADMM step
     fixed_iters: int  # 0: iterate to convergence (while loop); > 0: exactly this many
+    diagonal_tail: int = 0  # trailing variables with a decoupled diagonal cost block
 
 
 # ----------------------------------------------------------------------------- KKT
@@ -195,36 +196,51 @@ def _kkt_solve(fac, r, t):
     return jsl.cho_solve((L0, True), r) - W @ mu, mu
 
 
-def _kkt_operator(Ps, As, Gs, Bs, rv, reg):
+def _kkt_operator(Ps, As, Gs, Bs, rv, reg, tail=0):
     """The explicit inverse of the system of :func:`_kkt_factor`, ``(n + m_eq)²``, and
     the system itself (for the refinement step): each ADMM step is then one
     matrix-vector product (~0.3 µs at n = 68 on CPU instead of ~5 µs for the triangular
     solves, and a plain batched GEMV on GPU) plus one per refinement step.
 
     ``K0⁻¹ = L⁻ᵀ L⁻¹`` from one triangular inversion (cheaper than two solves against the
-    identity)."""
+    identity).
+
+    With ``tail = k > 0`` the last k variables have a diagonal block ``d`` of K0 that is
+    decoupled from the others (see ``solve(diagonal_tail=...)``); they are eliminated
+    first, ``x_t = (r_t - A_tᵀ μ) / d``, and the operator is the inverse of the reduced
+    system ``[[K_hh, A_hᵀ], [A_h, -(R⁻¹ + A_t d⁻¹ A_tᵀ)]]`` of size ``(n - k + m_eq)²``
+    (42 instead of 74 for the Atlas WBC QP: 3.1× fewer bytes per step, 6.7× fewer
+    Cholesky flops). Returns ``(Kinv, Kfull, A_t, 1/d)`` (the last two empty for k = 0)."""
     me, mi = As.shape[0], Gs.shape[0]
     n = Ps.shape[0]
+    h = n - tail
     dt = Ps.dtype
     rg, rb = rv[me : me + mi], rv[me + mi :]
-    K0 = Ps + jnp.diag(reg + rb * Bs * Bs)
+    kdiag = reg + rb * Bs * Bs
+    K0 = Ps[:h, :h] + jnp.diag(kdiag[:h])
     if mi:
-        K0 = K0 + Gs.T @ (rg[:, None] * Gs)
+        Gh = Gs[:, :h]
+        K0 = K0 + Gh.T @ (rg[:, None] * Gh)
+    dinv = 1.0 / (jnp.diagonal(Ps)[h:] + kdiag[h:])
+    Ah, At = As[:, :h], As[:, h:]
     # K0 is symmetric by construction (no symmetrising pass); L⁻¹ from the right-sided
     # solve X L = I: on XLA CPU ~15 µs faster at n = 68 than the left-sided one.
     L = jax.lax.linalg.cholesky(K0, symmetrize_input=False)
-    Linv = jax.lax.linalg.triangular_solve(L, jnp.eye(n, dtype=dt), left_side=False, lower=True)
+    Linv = jax.lax.linalg.triangular_solve(L, jnp.eye(h, dtype=dt), left_side=False, lower=True)
     K0inv = Linv.T @ Linv
     if me == 0:
-        return K0inv, K0
-    W = K0inv @ As.T
-    S = jnp.diag(1.0 / rv[:me]) + As @ W
+        return K0inv, K0, At, dinv
+    W = K0inv @ Ah.T
+    S22 = jnp.diag(1.0 / rv[:me])
+    if tail:
+        S22 = S22 + (At * dinv[None, :]) @ At.T
+    S = S22 + Ah @ W
     Sinv = jsl.cho_solve((jnp.linalg.cholesky(S), True), jnp.eye(me, dtype=dt))
     N = W @ Sinv
     M = K0inv - N @ W.T
     Kinv = jnp.block([[M, N], [N.T, -Sinv]])
-    Kfull = jnp.block([[K0, As.T], [As, -jnp.diag(1.0 / rv[:me])]])
-    return Kinv, Kfull
+    Kfull = jnp.block([[K0, Ah.T], [Ah, -S22]])
+    return Kinv, Kfull, At, dinv
 
 
 # ----------------------------------------------------------------------------- core
@@ -286,9 +302,12 @@ def _solve_core(s: _Settings, P, q, A, b, G, h, lb, ub, x0, y0, rho0, prm):
 
     kkt = functools.partial(_kkt_factor, Ps, As, Gs, Bs)
 
+    tail = s.diagonal_tail
+    h = n - tail
+
     def kop(rv, reg):
-        Kinv, Kfull = _kkt_operator(Ps, As, Gs, Bs, rv, reg)
-        return Kinv, (Kfull if s.refine else None)  # no refinement: nothing to carry
+        Kinv, Kfull, At, dinv = _kkt_operator(Ps, As, Gs, Bs, rv, reg, tail)
+        return Kinv, (Kfull if s.refine else None), At, dinv  # no refinement: no Kfull
 
     # ---- warm start (unscaled -> scaled); ignored when not finite
     max_iter, tol, eps_inf, rho_default, sigma, alpha = (prm[i] for i in range(6))
@@ -307,14 +326,22 @@ def _solve_core(s: _Settings, P, q, A, b, G, h, lb, ub, x0, y0, rho0, prm):
         rb = rv[me:]
         r0 = sigma * x - qs + CbT(rb * z[me:] - y[me:])
         t = bs - y[:me] / rv[:me]
-        rhs = jnp.concatenate([r0, t])
-        Kinv, Kfull = Kop
+        Kinv, Kfull, At, dinv = Kop
+        if tail:  # eliminate the diagonal tail first (see _kkt_operator)
+            r_t = r0[h:] * dinv
+            rhs = jnp.concatenate([r0[:h], t - At @ r_t])
+        else:
+            rhs = jnp.concatenate([r0, t])
         v = Kinv @ rhs
         for _ in range(s.refine):
             # Iterative refinement on the un-inverted system: the explicit inverse is
             # accurate to ~cond(K0)·eps only, which sets float32's attainable tolerance.
             v = v + Kinv @ (rhs - Kfull @ v)
-        xt, mu = v[:n], v[n:]
+        mu = v[h:]
+        if tail:
+            xt = jnp.concatenate([v[:h], r_t - (At.T @ mu) * dinv])
+        else:
+            xt = v[:n]
         x_new = alpha * xt + (1.0 - alpha) * x
         y_eq = y[:me] + alpha * (mu - y[:me])
         zr = alpha * Cbf(xt) + (1.0 - alpha) * z[me:]
@@ -693,6 +720,7 @@ def solve(
     polish_iters: int = 4,
     fixed_iterations: bool = False,
     refine: int | None = None,
+    diagonal_tail: int = 0,
 ) -> QPSolution:
     """Solve the convex QP ``min ½xᵀPx + qᵀx  s.t.  Ax = b, Gx ≤ h, lb ≤ x ≤ ub``.
 
@@ -733,6 +761,15 @@ def solve(
         refine: iterative-refinement steps per ADMM step (default 1, any dtype): float32
             without it reaches about 1e-4 relative on WBC QPs, not 1e-5, and float64
             without it can stall just above a 1e-9 tolerance on LPs.
+        diagonal_tail: structure hint ``k``: the last ``k`` variables have a diagonal
+            cost block that is decoupled from the other variables (``P[:n-k, n-k:] = 0``,
+            ``P[n-k:, n-k:]`` diagonal) and appear in no ``G`` row, as the contact
+            weights ρ of the WBC QP (3.14) do. They are then eliminated before the
+            factorisation, which shrinks the per-step system from ``n + m_eq`` to
+            ``n - k + m_eq`` (same iterates up to rounding). Checked when the data are
+            concrete (ValueError); under tracing a false hint cannot produce a wrong
+            ``SOLVED``: the residuals are computed on the full data, so the solve
+            reports ``MAX_ITER``.
 
     Returns:
         A :class:`QPSolution`. Invalid data (NaN anywhere, Inf in ``P, q, A, b, G``)
@@ -781,6 +818,11 @@ def solve(
         raise ValueError(f"leading (batch) axes do not broadcast: {batch_shapes}") from None
     if int(check_every) < 1:
         raise ValueError(f"check_every must be >= 1; got {check_every}")
+    tail = int(diagonal_tail)
+    if not 0 <= tail <= n:
+        raise ValueError(f"diagonal_tail must be in [0, {n}]; got {diagonal_tail}")
+    if tail:
+        _check_diagonal_tail(P, G, tail)
     fixed = 0
     if fixed_iterations:
         if not is_concrete(max_iter) or int(max_iter) != max_iter or int(max_iter) < 1:
@@ -805,9 +847,25 @@ def solve(
         int(polish_iters),
         -1 if refine is None else int(refine),
         fixed,
+        tail,
     )
     numeric = tuple(float(v) if v is not None and is_concrete(v) else v for v in numeric)
     return _solve_jit(s, P, q, A, b, G, h, lb, ub, init, numeric)
+
+
+def _check_diagonal_tail(P, G, k) -> None:
+    """ValueError if concrete ``P``/``G`` contradict the ``diagonal_tail=k`` hint."""
+    h = np.shape(P)[-1] - k
+    if is_concrete(P):
+        Pn = np.asarray(P)
+        tail = Pn[..., h:, h:]
+        off = tail - tail * np.eye(k, dtype=bool)
+        if np.any(Pn[..., :h, h:] != 0) or np.any(Pn[..., h:, :h] != 0) or np.any(off != 0):
+            raise ValueError(
+                f"diagonal_tail={k}: P must be block diagonal with a diagonal last {k}x{k} block"
+            )
+    if G is not None and is_concrete(G) and np.any(np.asarray(G)[..., h:] != 0):
+        raise ValueError(f"diagonal_tail={k}: G must not involve the last {k} variables")
 
 
 def status_name(status) -> str:

@@ -412,3 +412,74 @@ def test_sweep_sizes_slow(n):
         rank = None if k % 2 == 0 else max(1, n // 3)
         d = random_qp(rng, n, max(1, n // 6), max(1, n // 5), rank=rank)
         _check_against_clarabel(d, _solve(d), unique=rank is None)
+
+
+# ----------------------------------------------------------------------------- structure hint
+
+
+def _decouple_tail(d: QPData, k: int) -> QPData:
+    """The QP with its last k variables given a diagonal, decoupled cost and removed from
+    the inequality rows (the structure ``diagonal_tail=k`` assumes)."""
+    n = d.q.shape[0]
+    h = n - k
+    P = d.P.copy()
+    P[:h, h:] = P[h:, :h] = 0.0
+    P[h:, h:] = np.diag(np.diag(P[h:, h:]) + 0.1)
+    G = d.G.copy()
+    G[:, h:] = 0.0
+    return d._replace(P=P, G=G, h=np.where(np.isfinite(d.h), G @ np.zeros(n) + np.abs(d.h), d.h))
+
+
+def test_diagonal_tail_wbc_matches_generic_and_clarabel():
+    """WBC-structured QP (6 + 6 equalities, 4 inequalities, bounded ρ last): the
+    structured solve gives Clarabel's answer, the generic solve's iterates (same count)."""
+    rng = np.random.default_rng(11)
+    for _ in range(2):
+        d = _decouple_tail(wbc_problem(rng, n_eq_extra=6), 32)
+        s_t = _solve(d, diagonal_tail=32)
+        s_g = _solve(d)
+        _check_against_clarabel(d, s_t, unique=True)
+        assert int(s_t.iterations) == int(s_g.iterations)
+        np.testing.assert_allclose(np.asarray(s_t.x), np.asarray(s_g.x), atol=1e-7)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(2, _N),
+    k=st.integers(0, _N),
+    me=st.integers(0, _ME),
+    mi=st.integers(0, _MI),
+)
+def test_hypothesis_diagonal_tail(seed, n, k, me, mi):
+    """Random problems with the tail structure (also with no equalities, k = n, or the
+    tail alone in the equalities): SOLVED with Clarabel's objective iff the generic solve
+    is SOLVED."""
+    rng = np.random.default_rng(seed)
+    k = min(k, n)
+    d = _pad(_decouple_tail(random_qp(rng, n, me, mi), k))  # padding adds diagonal variables
+    s_t = _solve(d, diagonal_tail=k + _N - n)
+    s_g = _solve(d)
+    assert int(s_t.status) == int(s_g.status), (qp.status_name(s_t.status), s_g.status)
+    if int(s_g.status) == qp.SOLVED:
+        _, obj_ref, status = _clarabel(d)
+        assert status == "Solved"
+        np.testing.assert_allclose(float(s_t.objective), obj_ref, rtol=1e-5, atol=1e-5)
+
+
+def test_diagonal_tail_rejects_wrong_structure_and_reports_it_under_jit():
+    rng = np.random.default_rng(3)
+    d = random_qp(rng, _N, _ME, 0)  # dense P: the hint is false
+    with pytest.raises(ValueError, match="block diagonal"):
+        _solve(d, diagonal_tail=2)
+    dg = _decouple_tail(random_qp(rng, _N, _ME, _MI), 2)
+    dg = dg._replace(G=dg.G + 1.0)  # G involves the tail
+    with pytest.raises(ValueError, match="must not involve"):
+        _solve(dg, diagonal_tail=2)
+    with pytest.raises(ValueError, match="diagonal_tail must be in"):
+        _solve(d, diagonal_tail=_N + 1)
+    # Traced data cannot be checked: the false hint shows as no convergence, not SOLVED.
+    f = jax.jit(lambda *a: qp.solve(*a, tol=_TOL64, max_iter=2000, diagonal_tail=2))
+    sol = f(*[jnp.asarray(a, jnp.float64) for a in d])
+    assert int(sol.status) != qp.SOLVED
+    assert int(_solve(d).status) == qp.SOLVED

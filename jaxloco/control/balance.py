@@ -455,15 +455,14 @@ class StandingController:
         robot = self.robot
         qp, aux = self.build_qp(params, data)
         solve = momentum.solve
+        options = dict(self.solver_options)
         if self.formulation == "condensed":
             solve = functools.partial(momentum.solve_condensed, nv=robot.nv)
+        elif self.solver == "jaxloco":
+            # The contact weights (last) have a diagonal cost decoupled from vdot (3.3.3).
+            options.setdefault("diagonal_tail", qp.q.shape[-1] - robot.nv)
         x, warm, qinfo = solve(
-            qp,
-            state.warm,
-            solver=self.solver,
-            max_iter=self.max_iter,
-            tol=self.tol,
-            **dict(self.solver_options),
+            qp, state.warm, solver=self.solver, max_iter=self.max_iter, tol=self.tol, **options
         )
         vdot, rho = momentum.split(x, robot.nv)
         rho = jnp.clip(rho, 0.0, qp.ub[robot.nv :])
