@@ -53,6 +53,7 @@ PIP_CP312 := -m pip download -q --no-deps --only-binary=:all: --python-version 3
 
 gpu-wheels: $(STAMP)
 	$(PY) $(PIP_CP312) -d .whl $(GPU_WHEELS)
+	mkdir -p .whlgl && mv .whl/glfw-*.whl .whl/pyopengl-*.whl .whlgl/
 
 warp-parts: $(STAMP)
 	$(PY) $(PIP_CP312) -d .warp-dl warp-lang==1.19.0
