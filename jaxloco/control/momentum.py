@@ -125,8 +125,13 @@ def assemble(
     dt = A.dtype
     Pv = 2.0 * c_vdot * jnp.eye(nv, dtype=dt)
     qv = jnp.zeros(nv, dt)
-    for task, weight in soft:
-        Pt, qt, _ = soft_cost(task, weight)
+    if soft:
+        # All soft tasks as one stacked task: one J^T C J product instead of one per task.
+        w = [jnp.broadcast_to(jnp.asarray(wt, dt), t.d.shape) for t, wt in soft]
+        stacked = MotionTask(
+            jnp.concatenate([t.J for t, _ in soft]), jnp.concatenate([t.d for t, _ in soft])
+        )
+        Pt, qt, _ = soft_cost(stacked, jnp.concatenate(w))
         Pv = Pv + Pt
         qv = qv + qt
     P = jnp.zeros((nv + n_rho, nv + n_rho), dt)
