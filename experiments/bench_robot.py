@@ -152,6 +152,7 @@ def bench_step(mj_model, key_name, batch, n_steps, impl="jax"):
 _DISABLE_BITS = {
     "eulerdamp": mujoco.mjtDisableBit.mjDSBL_EULERDAMP,
     "limit": mujoco.mjtDisableBit.mjDSBL_LIMIT,
+    "actuation": mujoco.mjtDisableBit.mjDSBL_ACTUATION,
 }
 
 
@@ -347,6 +348,8 @@ def main(argv=None) -> int:
         ("iterations=1,ls=4, sparse M", atlas_mj, dict(jacobian=1, **it1)),
         ("iterations=1,ls=4, joint limits off", atlas_mj, dict(limit=False, **it1)),
         ("feet only, iterations=1,ls=4, limits off", feet_mj, dict(limit=False, **it1)),
+        # Torques written to qfrc_applied instead of ctrl: MJX skips the actuation stage.
+        ("iterations=1,ls=4, actuation off", atlas_mj, dict(actuation=False, **it1)),
     ]
     result["variants"] = {
         "batch": var_batch,
