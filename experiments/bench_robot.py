@@ -319,8 +319,8 @@ def main(argv=None) -> int:
             save()
             print(f"mjx.step {name:9s} batch {b:>6}: {r['steps_per_s']:10.3g} steps/s")
 
-    # 1. plain mjx.step, Atlas vs MJX's humanoid, at the main batch
-    if "step" in parts:
+    # 1. plain mjx.step, Atlas vs MJX's humanoid, at the main batch (also Warp's baseline)
+    if parts & {"step", "warp"}:
         step_at(var_batch)
 
     # 2. where one Atlas step's time goes (stage split), Atlas and humanoid
@@ -387,13 +387,7 @@ def main(argv=None) -> int:
         save()
         print(f"quantities single call: {result['quantities']['single_call_us']:.1f} us")
 
-    # 6. the rest of the batch sweep (humanoid only at the smallest and largest batch)
-    if "step" in parts:
-        rest = [b for b in step_batches if b != var_batch]
-        for b in rest:
-            step_at(b, humanoid=b in (min(rest), max(rest)))
-
-    # 7. Warp implementation (GPU, not differentiable), where it imports
+    # 6. Warp implementation (GPU, not differentiable), where it imports
     try:
         from mujoco.mjx.third_party import mujoco_warp  # noqa: F401  (needs warp-lang)
 
@@ -403,7 +397,7 @@ def main(argv=None) -> int:
         result["warp_unavailable"] = f"{type(e).__name__}: {e}"
     steps_warp = {"atlas": [], "humanoid": []}
     if warp_ok:
-        warp_batches = sorted({var_batch, max(step_batches)})
+        warp_batches = sorted({var_batch, max(step_batches)})  # JAX rows: 1. and 7.
         for b in warp_batches:
             for name, mj_model, key in (
                 ("atlas", atlas_mj, "stand"),
@@ -421,6 +415,12 @@ def main(argv=None) -> int:
                     steps_warp[name].append({"batch": b, "error": f"{type(e).__name__}: {e}"})
                     print(f"warp {name} batch {b}: {type(e).__name__}: {e}")
     result["step_warp"] = steps_warp
+
+    # 7. the rest of the batch sweep (humanoid only at the smallest and largest batch)
+    if "step" in parts:
+        rest = [b for b in step_batches if b != var_batch]
+        for b in rest:
+            step_at(b, humanoid=b in (min(rest), max(rest)))
     result["parts"] = sorted(parts)
     save()
     _plot(result, args.out.with_suffix(".png"))

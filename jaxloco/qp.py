@@ -29,6 +29,10 @@ written for ``jit``/``vmap``:
 * a solve that runs out of iterations is *polished*: the active set read from (z, y)
   defines an equality-constrained QP solved by a few proximal method-of-multipliers
   steps on one more factorisation, accepted only if it lowers the KKT error;
+* with the structure hint ``diagonal_tail=k`` (the WBC's contact weights: a diagonal,
+  decoupled cost block), those variables are eliminated before the factorisation and the
+  per-step operator shrinks from ``(n + m_eq)²`` to ``(n - k + m_eq)²`` (74² to 42² on
+  the Atlas QP; CPU, batch 128, fixed warm steps: 2.1× the generic solve's solves/s);
 * a fixed iteration cap (``lax.while_loop`` of unrolled blocks of ``check_every``
   steps) or, with ``fixed_iterations=True``, exactly ``max_iter`` steps and no
   convergence test inside the loop (batched GPU use); static shapes, and a status code
