@@ -251,15 +251,30 @@ def qp_compare(robot, qps, nv: int, repeats: int = 3, keep_going=lambda: True) -
     return out
 
 
-def tick_latency(robot, name, ctl, n_ticks: int, push_force=150.0, scan_ticks=200) -> dict:
-    """Single-world tick latency: host loop (dispatch included) and in-executable."""
+def tick_latency(
+    robot, name, ctl, n_ticks: int, push_force=150.0, scan_ticks=200, interface="data"
+) -> dict:
+    """Single-world tick latency: host loop (dispatch included) and in-executable.
+
+    ``interface="data"`` passes the whole ``mjx.Data`` to the compiled tick (as inside
+    :func:`jaxloco.sim.simulate`); ``"qv"`` (controllers with ``reuse_data=False``) passes
+    only ``qpos, qvel``, as a robot's state estimator would: the ~0.5 ms of host dispatch
+    for the Data pytree's leaves is then not part of the tick."""
     params = ctl.default_params()
     d = jax.tree_util.tree_map(lambda x: x[0], sim.initial_data(robot, 1))
     state = ctl.init(params, d)
     pelvis = int(robot.mj_model.site_bodyid[robot.site_id("pelvis")])
     m = robot.model
     t = time.perf_counter()
-    tick = jax.jit(ctl.__call__).lower(params, state, d).compile()
+    if interface == "qv":
+        if ctl.reuse_data:
+            raise ValueError("interface='qv' needs a controller with reuse_data=False")
+        template = d
+        f = jax.jit(lambda p, s, q, v: ctl(p, s, template.replace(qpos=q, qvel=v)))
+        f = f.lower(params, state, d.qpos, d.qvel).compile()
+        tick = lambda p, s, d: f(p, s, d.qpos, d.qvel)  # noqa: E731
+    else:
+        tick = jax.jit(ctl.__call__).lower(params, state, d).compile()
     compile_s = time.perf_counter() - t
 
     def post(d, ctrl, on):
@@ -298,6 +313,7 @@ def tick_latency(robot, name, ctl, n_ticks: int, push_force=150.0, scan_ticks=20
     walls = [_timed(exe, params, state, d)[1] for _ in range(5)]
     return {
         "controller": name,
+        "interface": interface,
         "solver": ctl.solver,
         "formulation": ctl.formulation,
         "reuse_data": ctl.reuse_data,
@@ -449,9 +465,11 @@ def main(argv=None) -> int:
 
     latency = args.tick_latency == "on" or (args.tick_latency == "auto" and not gpu)
     if latency and "latency" in parts:
-        for name in ("newton", "newton_recompute", "full_jaxloco"):
+        cases = [("newton", "data"), ("newton_recompute", "data"), ("newton_recompute", "qv")]
+        for name, iface in [*cases, ("full_jaxloco", "data")]:
             r = attempt(
-                f"tick latency {name}", lambda n=name: tick_latency(robot, n, ctls[n], n_ticks)
+                f"tick latency {name} ({iface})",
+                lambda n=name, i=iface: tick_latency(robot, n, ctls[n], n_ticks, interface=i),
             )
             if r:
                 result["tick_latency"].append(r)
@@ -460,9 +478,11 @@ def main(argv=None) -> int:
     rows = result["closed_loop"] + result["closed_loop_solvers"] + result["closed_loop_warp"]
     best = max((r["controlled_steps_per_s"] for r in rows), default=None)
     lat = [r for r in result["tick_latency"] if r["controller"] == "newton"]
+    lat_qv = [r for r in result["tick_latency"] if r["interface"] == "qv"]
     result["best_controlled_steps_per_s"] = best
     result["targets"] = {
         "tick_p99_ms_le_1": (lat[0]["p99_ms"] <= 1.0) if lat else None,
+        "tick_p99_ms_le_1_qv_interface": (lat_qv[0]["p99_ms"] <= 1.0) if lat_qv else None,
         "controlled_steps_per_s_ge_1e6": (best >= 1e6) if best else None,
         "closed_loop_compile_s_le_30": (
             max(r["compile_s"] for r in result["closed_loop"]) <= 30.0
