@@ -344,6 +344,11 @@ def main(argv=None) -> int:
         ("elliptic cone", atlas_mj, dict(cone=int(mujoco.mjtCone.mjCONE_ELLIPTIC))),
         ("eulerdamp on", atlas_mj, dict(eulerdamp=True)),
         ("CG solver", atlas_mj, dict(solver=int(mujoco.mjtSolver.mjSOL_CG))),
+        (
+            "CG solver, iterations=1,ls=4",
+            atlas_mj,
+            dict(solver=int(mujoco.mjtSolver.mjSOL_CG), **it1),
+        ),
         ("iterations=1,ls=1", atlas_mj, dict(iterations=1, ls_iterations=1)),
         ("iterations=1,ls=4, sparse M", atlas_mj, dict(jacobian=1, **it1)),
         ("iterations=1,ls=4, joint limits off", atlas_mj, dict(limit=False, **it1)),
