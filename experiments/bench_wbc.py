@@ -431,6 +431,16 @@ def main(argv=None) -> int:
         result["sim_control_split"].append(split)
         save()
         if b == batches[0]:
+            # The simulator with one constraint-solver iteration (bench_robot: ~1.5x the
+            # step rate): does standing under pushes survive it?
+            fast = rb.with_options(robot, iterations=1, ls_iterations=4)
+            r = attempt(
+                f"closed loop newton, sim iterations=1, batch {b}",
+                lambda b=b, f=fast: closed_loop(f, "newton", controllers(f)["newton"], b, steps),
+            )
+            if r:
+                result["closed_loop_solvers"].append(dict(r, sim_options="iterations=1,ls=4"))
+                save()
             for name in ("boxosqp_condensed", "admm_condensed"):
                 r = attempt(
                     f"closed loop {name} batch {b}",

@@ -397,3 +397,17 @@ def test_stand_pd_hold_keeps_feet_in_contact(atlas):
     assert min_dist > -PENETRATION_TOL, f"penetration {min_dist:.4f} m"
     assert np.max(np.abs(d.site_xpos[sole_ids][:, :2] - sole0[:, :2])) < SLIDE_TOL
     assert late_speed < JITTER_TOL, f"max |qvel| {late_speed:.3f} in the last second"
+
+
+def test_with_options_changes_solver_options_only():
+    robot = rb.load("atlas")
+    fast = rb.with_options(robot, iterations=1, ls_iterations=4)
+    assert fast.mj_model.opt.iterations == 1 and fast.mj_model.opt.ls_iterations == 4
+    assert robot.mj_model.opt.iterations != 1  # the cached robot is untouched
+    q = robot.keyframes["stand"]
+    np.testing.assert_array_equal(
+        np.asarray(rb.mass_matrix(fast, q)), np.asarray(rb.mass_matrix(robot, q))
+    )
+    assert fast.site_names == robot.site_names
+    with pytest.raises(ValueError, match="unknown MuJoCo option"):
+        rb.with_options(robot, not_an_option=1)

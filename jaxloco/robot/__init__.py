@@ -42,7 +42,15 @@ from jaxloco.robot.kinematics import (
     frame_velocity,
     qpos_dot,
 )
-from jaxloco.robot.model import ATLAS_FRAMES, MODELS, Robot, from_mj_model, load, make_data
+from jaxloco.robot.model import (
+    ATLAS_FRAMES,
+    MODELS,
+    Robot,
+    from_mj_model,
+    load,
+    make_data,
+    with_options,
+)
 
 __all__ = [
     "ATLAS_FRAMES",
@@ -63,4 +71,5 @@ __all__ = [
     "make_data",
     "mass_matrix",
     "qpos_dot",
+    "with_options",
 ]

@@ -176,6 +176,20 @@ def load(name: str = "atlas") -> Robot:
     return _load_cached(name, bool(jax.config.jax_enable_x64))
 
 
+def with_options(robot: Robot, **options) -> Robot:
+    """The robot with some of MuJoCo's simulation options changed (``mjOption`` fields,
+    e.g. ``iterations=1, ls_iterations=4`` for a cheaper constraint solve in MJX); the
+    dynamics, names and keyframes are unchanged. Unknown option names raise ValueError."""
+    import copy
+
+    mj = copy.deepcopy(robot.mj_model)
+    for key, value in options.items():
+        if key.startswith("_") or not hasattr(mj.opt, key):
+            raise ValueError(f"unknown MuJoCo option {key!r}")
+        setattr(mj.opt, key, value)
+    return from_mj_model(mj, name=robot.name)
+
+
 def make_data(robot: Robot, q: jax.Array, v: jax.Array | None = None) -> mjx.Data:
     """An ``mjx.Data`` with ``qpos = q`` (and ``qvel = v``), for ``mjx.step`` and friends."""
     d = mjx.make_data(robot.model)
