@@ -56,11 +56,13 @@ batch stops (finished problems are frozen) and each ρ stage refactorises the wh
 batched warm-started solve one factorisation plus ``max_iter`` batched GEMVs (30 warm
 steps solved all 64 real QPs). On one H100 (256 real QPs tiled to the batch) that mode
 gives 6.3e5 solves/s at batch 65536 (warm while loop 3.5e5, cold 2.3e5, all 100 %
-solved but 1 of 256 in the fixed mode), against 4.7e4 for qpax, which converged on none.
+solved but 1 of 256 in the fixed mode), against 4.7e4 for qpax, which converged on none;
+with ``diagonal_tail=32`` 1.39e6 (1.25e6 at batch 16384; warm 8.7e5, cold 5.7e5), 2.2×
+the generic solve in the same run.
 
 CPU latency (one problem, the default while loop): a warm solve inside a jitted loop
 (``lax.scan`` of 64 real QPs) took 170–181 µs median on the idle 2-core machine (three
-runs) and 187–276 µs under the load of parallel jobs, against 403 µs for the previous
+runs; 146–162 µs with ``diagonal_tail=32``) and 187–276 µs under the load of parallel jobs, against 403 µs for the previous
 revision side by side in one process (234 µs now). At batch 1 on XLA CPU the time goes to
 op count and LAPACK, not flops: the explicit KKT inverse (Cholesky 15 µs, ``L⁻¹`` 12 µs
 from a right-sided triangular solve, 35 µs from the left-sided one, ``L⁻ᵀL⁻¹`` 8 µs),
