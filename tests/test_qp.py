@@ -372,16 +372,18 @@ def test_grad_matches_finite_differences():
 # ----------------------------------------------------------------------------- hypothesis
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(
+_HYPOTHESIS = settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# Problem shapes within the shared padded shape (one compilation for all examples).
+_SHAPES = dict(
     seed=st.integers(0, 2**31 - 1),
     n=st.integers(2, _N),
     me=st.integers(0, _ME),
     mi=st.integers(0, _MI),
-    rank=st.integers(0, _N),
-    box=st.booleans(),
-    shift=st.floats(-3.0, 3.0),
 )
+
+
+@_HYPOTHESIS
+@given(**_SHAPES, rank=st.integers(0, _N), box=st.booleans(), shift=st.floats(-3.0, 3.0))
 def test_hypothesis_random_problems(seed, n, me, mi, rank, box, shift):
     """Whatever the data (feasible or not, bounded or not): SOLVED only when Clarabel
     solves it too, with the same objective; Clarabel infeasible => never SOLVED."""
@@ -443,14 +445,8 @@ def test_diagonal_tail_wbc_matches_generic_and_clarabel():
         np.testing.assert_allclose(np.asarray(s_t.x), np.asarray(s_g.x), atol=1e-7)
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(
-    seed=st.integers(0, 2**31 - 1),
-    n=st.integers(2, _N),
-    k=st.integers(0, _N),
-    me=st.integers(0, _ME),
-    mi=st.integers(0, _MI),
-)
+@_HYPOTHESIS
+@given(**_SHAPES, k=st.integers(0, _N))
 def test_hypothesis_diagonal_tail(seed, n, k, me, mi):
     """Random problems with the tail structure (also with no equalities, k = n, or the
     tail alone in the equalities): SOLVED with Clarabel's objective iff the generic solve
