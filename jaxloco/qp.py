@@ -62,10 +62,11 @@ the generic solve in the same run.
 
 CPU latency (one problem, the default while loop): a warm solve inside a jitted loop
 (``lax.scan`` of 64 real QPs) took 170–181 µs median on the idle 2-core machine (three
-runs; 146–162 µs with ``diagonal_tail=32``) and 187–276 µs under the load of parallel jobs, against 403 µs for the previous
-revision side by side in one process (234 µs now). At batch 1 on XLA CPU the time goes to
-op count and LAPACK, not flops: the explicit KKT inverse (Cholesky 15 µs, ``L⁻¹`` 12 µs
-from a right-sided triangular solve, 35 µs from the left-sided one, ``L⁻ᵀL⁻¹`` 8 µs),
+runs; 146–162 µs with ``diagonal_tail=32``) and 187–276 µs under the load of parallel
+jobs, against 403 µs for the previous revision side by side in one process (234 µs
+now). At batch 1 on XLA CPU the time goes to op count and LAPACK, not flops: the
+explicit KKT inverse (Cholesky 15 µs, ``L⁻¹`` 12 µs from a right-sided triangular solve,
+35 µs from the left-sided one, ``L⁻ᵀL⁻¹`` 8 µs),
 Ruiz (2.5 µs a pass; 5 passes give the iteration counts of 10 on the real, WBC-like and
 random test sets), ~2 µs per ADMM step, a few µs per convergence check (the certificates
 are evaluated only when the iterate has not converged), and the unscaled report. Steps
@@ -860,17 +861,19 @@ def solve(
 
 
 def _check_diagonal_tail(P, G, k) -> None:
-    """ValueError if concrete ``P``/``G`` contradict the ``diagonal_tail=k`` hint."""
+    """ValueError if concrete ``P``/``G`` contradict the ``diagonal_tail=k`` hint
+    (non-finite entries are left to the solver, which reports ``NAN_INPUT``)."""
     h = np.shape(P)[-1] - k
+    finite = lambda a: np.where(np.isfinite(a), a, 0.0)  # noqa: E731
     if is_concrete(P):
-        Pn = np.asarray(P)
+        Pn = finite(np.asarray(P))
         tail = Pn[..., h:, h:]
         off = tail - tail * np.eye(k, dtype=bool)
         if np.any(Pn[..., :h, h:] != 0) or np.any(Pn[..., h:, :h] != 0) or np.any(off != 0):
             raise ValueError(
                 f"diagonal_tail={k}: P must be block diagonal with a diagonal last {k}x{k} block"
             )
-    if G is not None and is_concrete(G) and np.any(np.asarray(G)[..., h:] != 0):
+    if G is not None and is_concrete(G) and np.any(finite(np.asarray(G))[..., h:] != 0):
         raise ValueError(f"diagonal_tail={k}: G must not involve the last {k} variables")
 
 

@@ -474,6 +474,8 @@ def test_diagonal_tail_rejects_wrong_structure_and_reports_it_under_jit():
         _solve(dg, diagonal_tail=2)
     with pytest.raises(ValueError, match="diagonal_tail must be in"):
         _solve(d, diagonal_tail=_N + 1)
+    bad = d._replace(P=np.where(np.eye(_N) == 0, np.nan, d.P))  # NaN is a status, not a hint error
+    assert int(_solve(bad, diagonal_tail=2).status) == qp.NAN_INPUT
     # Traced data cannot be checked: the false hint shows as no convergence, not SOLVED.
     f = jax.jit(lambda *a: qp.solve(*a, tol=_TOL64, max_iter=2000, diagonal_tail=2))
     sol = f(*[jnp.asarray(a, jnp.float64) for a in d])
