@@ -514,8 +514,13 @@ def _plot(result, path):
 
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     rows = result["closed_loop"] + result["closed_loop_solvers"] + result["closed_loop_warp"]
-    for name in dict.fromkeys(r["controller"] for r in rows):
-        r = sorted((x for x in rows if x["controller"] == name), key=lambda x: x["batch"])
+
+    def curve(x):  # one line per controller, simulator implementation and options
+        name = x["controller"] + ("" if x.get("impl", "jax") == "jax" else f" ({x['impl']})")
+        return name + (f", sim {x['sim_options']}" if x.get("sim_options") else "")
+
+    for name in dict.fromkeys(curve(x) for x in rows):
+        r = sorted((x for x in rows if curve(x) == name), key=lambda x: x["batch"])
         ax.loglog(
             [x["batch"] for x in r],
             [x["controlled_steps_per_s"] for x in r],
