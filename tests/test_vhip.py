@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from jaxloco import vhip
@@ -75,7 +75,11 @@ def test_orbital_energy_control_equals_virtual_constraint_input(s, g, z_f):
         u = float(jax.jit(vhip.orbital_energy_control)(jnp.asarray(x), z_f, g))
     f = np.polynomial.Polynomial(alpha)
     c, _, xd, _ = x
-    u_ref = (g + f.deriv(2)(c) * xd**2) / (f(c) - f.deriv()(c) * c)
+    f_bar = f(c) - f.deriv()(c) * c
+    # f_bar = 0 (b = 0 in (4.21)) is the controller's singularity, outside the region of
+    # attraction: there the output is only guarded (finite), not comparable with (4.10).
+    assume(abs(f_bar) > 1e-6)
+    u_ref = (g + f.deriv(2)(c) * xd**2) / f_bar
     assert u == pytest.approx(u_ref, rel=1e-7, abs=1e-9)
     with _x64():
         assert float(vhip.clipped_control(jnp.asarray(x), z_f, g)) == pytest.approx(max(u, 0.0))
@@ -287,3 +291,12 @@ def test_cli_writes_summary(tmp_path):
     assert np.allclose(
         s["velocity_ratio_orbital_energy_simulated"], s["velocity_ratio_orbital_energy"], atol=2e-3
     )
+
+
+def test_orbital_energy_control_is_finite_at_its_singularity():
+    """b = cd_z - (cd_x / c_x) c_z = 0 (the example hypothesis found): guarded, finite."""
+    x = jnp.asarray([0.5, 0.5, -0.5, -0.5])  # a = -1, b = 0
+    with _x64():
+        u = vhip.orbital_energy_control(jnp.asarray(x, jnp.float64), 1.0, 1.0)
+    assert np.isfinite(float(u))
+    assert np.isfinite(float(vhip.orbital_energy_control(x, 1.0, 1.0)))

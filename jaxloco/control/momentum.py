@@ -317,16 +317,22 @@ def condense(qp: MomentumQP, nv: int) -> CondensedQP:
     Dv = _jacobi(Pv)
     Ev = E[:, :nv] * Dv[None, :]
     Er = E[:, nv:]
+    # Three triangular solves with stacked right-hand sides (each LAPACK call is a
+    # separate op): Y = L^-1 E_v^T and y = L^-1 D_v q_v; then W, r, Z against L_S; then
+    # G = L^-T Z^T and u = L^-T y. E_v u = Y^T y needs no solve of its own.
+    m = Ev.shape[0]
+    n_rho = Er.shape[1]
     L = jnp.linalg.cholesky(Dv[:, None] * Pv * Dv[None, :])
-    Y = jsl.solve_triangular(L, Ev.T, lower=True)  # (nv, m)
-    u = jsl.cho_solve((L, True), Dv * qv)
+    Yy = jsl.solve_triangular(L, jnp.concatenate([Ev.T, (Dv * qv)[:, None]], 1), lower=True)
+    Y, y = Yy[:, :m], Yy[:, m]  # (nv, m), (nv,)
     S = Y.T @ Y
     Ds = _jacobi(S)
     Ls = jnp.linalg.cholesky(Ds[:, None] * S * Ds[None, :])
-    W = jsl.solve_triangular(Ls, Ds[:, None] * Er, lower=True)  # (m, n_rho)
-    r = jsl.solve_triangular(Ls, Ds * (f + Ev @ u), lower=True)
-    Z = jsl.solve_triangular(Ls, Ds[:, None] * Y.T, lower=True)  # (m, nv)
-    G = jsl.solve_triangular(L.T, Z.T, lower=False)  # (nv, m)
+    rhs = Ds[:, None] * jnp.concatenate([Er, (f + Y.T @ y)[:, None], Y.T], 1)
+    WrZ = jsl.solve_triangular(Ls, rhs, lower=True)
+    W, r, Z = WrZ[:, :n_rho], WrZ[:, n_rho], WrZ[:, n_rho + 1 :]  # (m, n_rho), (m,), (m, nv)
+    Gu = jsl.solve_triangular(L.T, jnp.concatenate([Z.T, y[:, None]], 1), lower=False)
+    G, u = Gu[:, :m], Gu[:, m]  # (nv, m), (nv,)
     e = jnp.diagonal(Pr)
     H = W.T @ W + jnp.diag(e)
     g = qr - W.T @ r
