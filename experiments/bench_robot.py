@@ -23,7 +23,6 @@ JSON. Usage::
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import os
 import platform
@@ -147,24 +146,6 @@ def bench_step(mj_model, key_name, batch, n_steps, impl="jax"):
         "n_steps": n_steps,
         "finite": finite,
     }
-
-
-_DISABLE_BITS = {
-    "eulerdamp": mujoco.mjtDisableBit.mjDSBL_EULERDAMP,
-    "limit": mujoco.mjtDisableBit.mjDSBL_LIMIT,
-    "actuation": mujoco.mjtDisableBit.mjDSBL_ACTUATION,
-}
-
-
-def _variant(mj_model: mujoco.MjModel, **opts) -> mujoco.MjModel:
-    m = copy.deepcopy(mj_model)
-    for k, val in opts.items():
-        if k in _DISABLE_BITS:
-            bit = int(_DISABLE_BITS[k])
-            m.opt.disableflags = (m.opt.disableflags & ~bit) | (0 if val else bit)
-        else:
-            setattr(m.opt, k, val)
-    return m
 
 
 def _stages():
@@ -366,7 +347,7 @@ def main(argv=None) -> int:
             skipped.append(f"variant {label}")
             continue
         try:
-            r = bench_step(_variant(base, **opts), "stand", var_batch, n_steps)
+            r = bench_step(rb.mj_model_with_options(base, **opts), "stand", var_batch, n_steps)
         except Exception as e:  # noqa: BLE001 - an unsupported setting is a result too
             r = {"error": f"{type(e).__name__}: {e}"}
         r["label"] = label
@@ -380,7 +361,7 @@ def main(argv=None) -> int:
             if time.perf_counter() > deadline:
                 skipped.append(f"iterations=1,ls=4 batch {b}")
                 continue
-            r = bench_step(_variant(atlas_mj, **it1), "stand", b, n_steps)
+            r = bench_step(rb.mj_model_with_options(atlas_mj, **it1), "stand", b, n_steps)
             r["label"] = f"iterations=1,ls=4 batch {b}"
             result["variants"]["results"].append(r)
             save()

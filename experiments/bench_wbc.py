@@ -436,7 +436,7 @@ def main(argv=None) -> int:
             fast = rb.with_options(robot, iterations=1, ls_iterations=4)
             r = attempt(
                 f"closed loop newton, sim iterations=1, batch {b}",
-                lambda b=b, f=fast: closed_loop(f, "newton", controllers(f)["newton"], b, steps),
+                lambda b=b, f=fast: closed_loop(f, "newton", StandingController(f), b, steps),
             )
             if r:
                 result["closed_loop_solvers"].append(dict(r, sim_options="iterations=1,ls=4"))

@@ -429,7 +429,7 @@ def _decouple_tail(d: QPData, k: int) -> QPData:
     P[h:, h:] = np.diag(np.diag(P[h:, h:]) + 0.1)
     G = d.G.copy()
     G[:, h:] = 0.0
-    return d._replace(P=P, G=G, h=np.where(np.isfinite(d.h), G @ np.zeros(n) + np.abs(d.h), d.h))
+    return d._replace(P=P, G=G, h=np.where(np.isfinite(d.h), np.abs(d.h), d.h))  # x = 0 fits
 
 
 def test_diagonal_tail_wbc_matches_generic_and_clarabel():

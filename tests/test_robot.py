@@ -411,3 +411,7 @@ def test_with_options_changes_solver_options_only():
     assert fast.site_names == robot.site_names
     with pytest.raises(ValueError, match="unknown MuJoCo option"):
         rb.with_options(robot, not_an_option=1)
+    off = rb.mj_model_with_options(robot.mj_model, limit=False)
+    assert off.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_LIMIT)
+    on = rb.mj_model_with_options(off, limit=True)
+    assert not on.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_LIMIT)

@@ -49,6 +49,7 @@ from jaxloco.robot.model import (
     from_mj_model,
     load,
     make_data,
+    mj_model_with_options,
     with_options,
 )
 
@@ -70,6 +71,7 @@ __all__ = [
     "load",
     "make_data",
     "mass_matrix",
+    "mj_model_with_options",
     "qpos_dot",
     "with_options",
 ]

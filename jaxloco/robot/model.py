@@ -176,18 +176,37 @@ def load(name: str = "atlas") -> Robot:
     return _load_cached(name, bool(jax.config.jax_enable_x64))
 
 
-def with_options(robot: Robot, **options) -> Robot:
-    """The robot with some of MuJoCo's simulation options changed (``mjOption`` fields,
-    e.g. ``iterations=1, ls_iterations=4`` for a cheaper constraint solve in MJX); the
-    dynamics, names and keyframes are unchanged. Unknown option names raise ValueError."""
+# Boolean options that switch a MuJoCo disable flag (True: the feature is on).
+_FLAG_OPTIONS = {
+    "eulerdamp": mujoco.mjtDisableBit.mjDSBL_EULERDAMP,
+    "limit": mujoco.mjtDisableBit.mjDSBL_LIMIT,
+    "actuation": mujoco.mjtDisableBit.mjDSBL_ACTUATION,
+}
+
+
+def mj_model_with_options(mj_model: mujoco.MjModel, **options) -> mujoco.MjModel:
+    """A copy of ``mj_model`` with ``mjOption`` fields changed (``iterations=1``,
+    ``solver=...``) and features switched on or off (``eulerdamp``, ``limit``,
+    ``actuation``: bool). Unknown option names raise ValueError."""
     import copy
 
-    mj = copy.deepcopy(robot.mj_model)
+    mj = copy.deepcopy(mj_model)
     for key, value in options.items():
-        if key.startswith("_") or not hasattr(mj.opt, key):
+        if key in _FLAG_OPTIONS:
+            bit = int(_FLAG_OPTIONS[key])
+            mj.opt.disableflags = (mj.opt.disableflags & ~bit) | (0 if value else bit)
+        elif key.startswith("_") or not hasattr(mj.opt, key):
             raise ValueError(f"unknown MuJoCo option {key!r}")
-        setattr(mj.opt, key, value)
-    return from_mj_model(mj, name=robot.name)
+        else:
+            setattr(mj.opt, key, value)
+    return mj
+
+
+def with_options(robot: Robot, **options) -> Robot:
+    """The robot with some of MuJoCo's simulation options changed (see
+    :func:`mj_model_with_options`; e.g. ``iterations=1, ls_iterations=4`` for a cheaper
+    constraint solve in MJX); the dynamics, names and keyframes are unchanged."""
+    return from_mj_model(mj_model_with_options(robot.mj_model, **options), name=robot.name)
 
 
 def make_data(robot: Robot, q: jax.Array, v: jax.Array | None = None) -> mjx.Data:
