@@ -162,9 +162,9 @@ def main(argv=None) -> int:
             _write(out, doc)
             print(f"{name:16s} functional batch {b:6d}: {rate:12.0f} steps/s", flush=True)
         # The Gymnasium vector env compiles its own (vmapped step + reset) function per batch
-        # size; for Atlas only one batch size, on GPU.
+        # size; for Atlas only the largest batch (MJX compilation takes minutes on the CPU).
         if atlas:
-            gym_batches = [max(atlas_batches)] if gpu else []
+            gym_batches = [max(atlas_batches)]
         else:
             small = [b for b in batches if b <= 4096]
             gym_batches = small[:: 2 if len(small) > 3 else 1]

@@ -211,8 +211,17 @@ def main(argv=None) -> int:
         default="quantities,step,stages,variants,warp",
         help="comma-separated subset of quantities,step,stages,variants,warp",
     )
+    p.add_argument(
+        "--step-batches",
+        type=int,
+        nargs="+",
+        default=None,
+        help="batch sizes of the plain mjx.step sweep (default by backend)",
+    )
     args = p.parse_args(argv)
     parts = set(args.parts.split(","))
+    if args.step_batches and min(args.step_batches) < 1:
+        p.error("--step-batches must be positive")
     if not parts <= {"quantities", "step", "stages", "variants", "warp"}:
         p.error(f"unknown --parts {args.parts!r}")
 
@@ -228,6 +237,8 @@ def main(argv=None) -> int:
         q_batches = [100, 1000, 10_000, 100_000]
         step_batches = [1, 16, 64, 256]
         var_batch, n_steps = 16, 10
+    if args.step_batches:
+        step_batches = sorted(set(args.step_batches))
     t_start = time.perf_counter()
     deadline = t_start + args.budget_s
     skipped: list[str] = []
@@ -353,7 +364,8 @@ def main(argv=None) -> int:
         r["label"] = label
         result["variants"]["results"].append(r)
         save()
-        print(f"variant {label:30s}: {r.get('steps_per_s', float('nan')):10.3g} steps/s")
+        rate = f"{r['steps_per_s']:10.3g} steps/s" if "steps_per_s" in r else r["error"]
+        print(f"variant {label:30s}: {rate}")
 
     # 4. the best setting at larger batches (does throughput still grow past 8192?)
     if "variants" in parts and gpu and not args.quick:
