@@ -22,11 +22,13 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q -m "not slow and not gpu"
 
+# The slow tests include offscreen rendering: EGL unless MUJOCO_GL says otherwise (Mesa's
+# software EGL works on CPU machines; the test skips itself where no context opens).
 test-slow: $(STAMP)
-	$(PY) -m pytest -q -m "slow"
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -q -m "slow"
 
 test-all: $(STAMP)
-	$(PY) -m pytest -q
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -q
 
 bench: $(STAMP)
 	for b in experiments/bench_*.py; do $(PY) $$b || exit 1; done

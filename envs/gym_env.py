@@ -122,7 +122,10 @@ class GymEnv(gymnasium.Env):
       **overrides: config overrides when ``env`` is a class or name.
     """
 
-    metadata = {"render_modes": [], "render_fps": 50}
+    # Read by ``gymnasium.make`` before an instance exists: the modes any jaxloco env may
+    # have (``rgb_array_list`` then gets Gymnasium's RenderCollection wrapper). Each
+    # instance narrows it to its env's own modes and rejects the others.
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
     def __init__(self, env: Env | type[Env] | str, render_mode: str | None = None, **overrides):
         self.env = _build(env, overrides)

@@ -55,6 +55,28 @@ def test_atlas_config_and_spaces():
         AtlasBalance(push_force_range=(10.0, 1.0))
 
 
+def test_gymnasium_make_render_modes():
+    """``gymnasium.make`` sees the render modes before it builds the env: no warning for
+    ``rgb_array``, and ``rgb_array_list`` gets Gymnasium's RenderCollection wrapper."""
+    import gymnasium
+    from gymnasium.wrappers import RenderCollection
+
+    from jaxloco import envs
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gymnasium.make(envs.gym_id("AtlasBalance"), render_mode="rgb_array")
+    assert env.unwrapped.render_mode == "rgb_array"
+    assert env.unwrapped.metadata["render_modes"] == ["rgb_array"]
+    assert isinstance(
+        gymnasium.make(envs.gym_id("AtlasBalance"), render_mode="rgb_array_list"),
+        RenderCollection,
+    )
+    for name in ("VHIPBalance", "LIPStepRecovery"):  # no MuJoCo scene to render
+        with pytest.raises(ValueError, match="render_mode must be one of"):
+            gymnasium.make(envs.gym_id(name), render_mode="rgb_array")
+
+
 @pytest.fixture(scope="module")
 def atlas():
     env = AtlasBalance()
