@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import os
 import platform
 import sys
 import time
@@ -251,6 +252,15 @@ def qp_compare(robot, qps, nv: int, repeats: int = 3, keep_going=lambda: True) -
     return out
 
 
+def pin_threads(cpus: set[int]) -> None:
+    """Restrict every thread of this process (XLA's pools included) to ``cpus`` (Linux)."""
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), cpus)
+        except ProcessLookupError:  # the thread ended meanwhile
+            pass
+
+
 def tick_latency(
     robot, name, ctl, n_ticks: int, push_force=150.0, scan_ticks=200, interface="data"
 ) -> dict:
@@ -346,7 +356,17 @@ def main(argv=None) -> int:
         default="auto",
         help="single-world tick latency (auto: CPU only)",
     )
+    p.add_argument(
+        "--pin-cpu",
+        type=int,
+        default=None,
+        metavar="K",
+        help="after the tick latencies, pin every thread of this process to CPU K and "
+        "measure the default tick again (rows with pinned_cpu=K)",
+    )
     args = p.parse_args(argv)
+    if args.pin_cpu is not None and args.pin_cpu not in os.sched_getaffinity(0):
+        p.error(f"--pin-cpu {args.pin_cpu}: not one of this process's CPUs")
     parts = set(args.parts.split(","))
     known = {"closed_loop", "qp", "latency", "warp"}
     if not parts <= known:
@@ -484,15 +504,30 @@ def main(argv=None) -> int:
             if r:
                 result["tick_latency"].append(r)
                 save()
+        if args.pin_cpu is not None:
+            # One core for all of XLA's threads, as a real-time controller process would be
+            # run: small ops are no longer handed between cores.
+            pin_threads({args.pin_cpu})
+            for name, iface in cases[::2]:
+                r = attempt(
+                    f"tick latency {name} ({iface}), pinned to CPU {args.pin_cpu}",
+                    lambda n=name, i=iface: tick_latency(robot, n, ctls[n], n_ticks, interface=i),
+                )
+                if r:
+                    result["tick_latency"].append(dict(r, pinned_cpu=args.pin_cpu))
+                    save()
 
     rows = result["closed_loop"] + result["closed_loop_solvers"] + result["closed_loop_warp"]
     best = max((r["controlled_steps_per_s"] for r in rows), default=None)
-    lat = [r for r in result["tick_latency"] if r["controller"] == "newton"]
-    lat_qv = [r for r in result["tick_latency"] if r["interface"] == "qv"]
+    free = [r for r in result["tick_latency"] if "pinned_cpu" not in r]
+    lat = [r for r in free if r["controller"] == "newton"]
+    lat_qv = [r for r in free if r["interface"] == "qv"]
+    lat_pin = [r for r in result["tick_latency"] if "pinned_cpu" in r and r["interface"] == "data"]
     result["best_controlled_steps_per_s"] = best
     result["targets"] = {
         "tick_p99_ms_le_1": (lat[0]["p99_ms"] <= 1.0) if lat else None,
         "tick_p99_ms_le_1_qv_interface": (lat_qv[0]["p99_ms"] <= 1.0) if lat_qv else None,
+        "tick_p99_ms_le_1_pinned": (lat_pin[0]["p99_ms"] <= 1.0) if lat_pin else None,
         "controlled_steps_per_s_ge_1e6": (best >= 1e6) if best else None,
         "closed_loop_compile_s_le_30": (
             max(r["compile_s"] for r in result["closed_loop"]) <= 30.0
