@@ -26,6 +26,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import time
 from pathlib import Path
 
@@ -218,8 +219,19 @@ def main(argv=None) -> int:
         default=None,
         help="batch sizes of the plain mjx.step sweep (default by backend)",
     )
+    p.add_argument(
+        "--variant-match",
+        default=None,
+        metavar="REGEX",
+        help="run only the variants whose label matches (re.search), e.g. '^feet only'",
+    )
     args = p.parse_args(argv)
     parts = set(args.parts.split(","))
+    if args.variant_match is not None:
+        try:
+            re.compile(args.variant_match)
+        except re.error as e:
+            p.error(f"--variant-match: {e}")
     if args.step_batches and min(args.step_batches) < 1:
         p.error("--step-batches must be positive")
     if not parts <= {"quantities", "step", "stages", "variants", "warp"}:
@@ -334,6 +346,8 @@ def main(argv=None) -> int:
         ("feet only, iterations=1,ls=4", feet_mj, dict(iterations=1, ls_iterations=4)),
         ("iterations=4,ls=8", atlas_mj, dict(iterations=4, ls_iterations=8)),
         ("elliptic cone", atlas_mj, dict(cone=int(mujoco.mjtCone.mjCONE_ELLIPTIC))),
+        # MJX has no elliptic cones for condim 1 (the limb contacts); the soles are condim 3.
+        ("feet only, elliptic cone", feet_mj, dict(cone=int(mujoco.mjtCone.mjCONE_ELLIPTIC))),
         ("eulerdamp on", atlas_mj, dict(eulerdamp=True)),
         ("CG solver", atlas_mj, dict(solver=int(mujoco.mjtSolver.mjSOL_CG))),
         (
@@ -353,6 +367,9 @@ def main(argv=None) -> int:
         "baseline": "step_jax.atlas at this batch",
         "results": [],
     }
+    if args.variant_match is not None:
+        variants = [v for v in variants if re.search(args.variant_match, v[0])]
+        result["variants"]["match"] = args.variant_match
     for label, base, opts in variants if "variants" in parts else []:
         if time.perf_counter() > deadline:
             skipped.append(f"variant {label}")
