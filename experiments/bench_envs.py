@@ -104,7 +104,7 @@ def main(argv=None) -> int:
     if args.atlas_batches:
         atlas_batches = [int(b) for b in args.atlas_batches.split(",")]
     elif gpu:
-        atlas_batches = [64] if args.quick else [1, 256, 4096]
+        atlas_batches = [64] if args.quick else [1, 256, 4096, 16384, 65536]
     else:
         atlas_batches = [1] if args.quick else [4]
     names = [n for n in args.envs.split(",") if n]
@@ -162,9 +162,10 @@ def main(argv=None) -> int:
             _write(out, doc)
             print(f"{name:16s} functional batch {b:6d}: {rate:12.0f} steps/s", flush=True)
         # The Gymnasium vector env compiles its own (vmapped step + reset) function per batch
-        # size; for Atlas only the largest batch (MJX compilation takes minutes on the CPU).
+        # size; for Atlas only one: the largest up to 4096 (MJX compilation takes minutes on
+        # the CPU, and larger batches only add host copies of the observations).
         if atlas:
-            gym_batches = [max(atlas_batches)]
+            gym_batches = [max([b for b in atlas_batches if b <= 4096] or [min(atlas_batches)])]
         else:
             small = [b for b in batches if b <= 4096]
             gym_batches = small[:: 2 if len(small) > 3 else 1]
