@@ -9,7 +9,10 @@ Modules are imported only when their command is used (``--help`` stays fast).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import importlib.util
+import io
 import sys
 
 # name -> (module, one-line help)
@@ -19,6 +22,26 @@ _COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("jaxloco.sweeps", "capturability sweeps at scale (VHIP regions, LIP N-step)"),
     "stand": ("jaxloco.control.stand", "Atlas standing and push recovery with the momentum QP"),
 }
+
+
+_USES_MJX = {"sweep", "stand"}  # commands that may import mujoco.mjx while they run
+
+# What mujoco.mjx prints to stdout on import when the optional warp-lang is missing;
+# ``--impl warp`` reports that as an error of its own.
+_MJX_NOTICES = ("Failed to import warp:", "Failed to import mujoco_warp:")
+
+
+@contextlib.contextmanager
+def _without_mjx_notices():
+    """Keep MJX's optional-backend notices out of stdout (the commands print JSON there)."""
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(buf):
+            yield
+    finally:
+        sys.stdout.writelines(
+            line for line in buf.getvalue().splitlines(True) if not line.startswith(_MJX_NOTICES)
+        )
 
 
 def _build_parser(argv: list[str]) -> argparse.ArgumentParser:
@@ -31,7 +54,10 @@ def _build_parser(argv: list[str]) -> argparse.ArgumentParser:
     for name, (module, help_) in _COMMANDS.items():
         p = sub.add_parser(name, help=help_, description=help_)
         if name == chosen:
-            importlib.import_module(module).configure_parser(p)
+            with _without_mjx_notices():
+                if name in _USES_MJX and importlib.util.find_spec("mujoco") is not None:
+                    importlib.import_module("mujoco.mjx")  # its notices print once, here
+                importlib.import_module(module).configure_parser(p)
     return parser
 
 

@@ -228,3 +228,26 @@ def test_bad_inputs():
     for key, value in (("batch", 0), ("duration", 0.0), ("push_force", -1.0), ("log_every", 0)):
         with pytest.raises(ValueError):
             stand.run(argparse.Namespace(**dict(bad, **{key: value})))
+
+
+def test_cli_keeps_mjx_notices_off_stdout(capsys):
+    """MJX prints "Failed to import warp: ..." to stdout on import when warp-lang is missing;
+    the commands print JSON there, so the CLI drops those lines and keeps the rest."""
+    import subprocess
+    import sys
+
+    from jaxloco import cli
+
+    with cli._without_mjx_notices():
+        print("Failed to import warp: No module named 'warp'")
+        print("Failed to import mujoco_warp: No module named 'warp'")
+        print('{"kept": 1}')
+    assert capsys.readouterr().out == '{"kept": 1}\n'
+    out = subprocess.run(
+        [sys.executable, "-m", "jaxloco.cli", "stand", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.startswith("usage: jaxloco stand"), out.stdout[:300]
