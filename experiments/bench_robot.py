@@ -444,16 +444,23 @@ def main(argv=None) -> int:
 
 
 def _plot(result: dict, path: Path) -> None:
+    """Quantities and ``mjx.step`` vs batch; a third panel with the variants when run."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    variants = [r for r in result.get("variants", {}).get("results", []) if "steps_per_s" in r]
+    fig, axes = plt.subplots(
+        1, 3 if variants else 2, figsize=(17 if variants else 11, 4.5), squeeze=False
+    )
+    axes = axes[0]
     qb = sorted(result.get("quantities", {}).get("batched", []), key=lambda r: r["batch"])
     ax = axes[0]
     if qb:
         ax.loglog([r["batch"] for r in qb], [r["evals_per_s"] for r in qb], "o-")
+    else:
+        ax.text(0.5, 0.5, "not measured in this run", ha="center", transform=ax.transAxes)
     ax.set_xlabel("batch (configurations)")
     ax.set_ylabel("evaluations / s")
     ax.set_title("A(q) + 2 J + M + c, Atlas")
@@ -475,6 +482,29 @@ def _plot(result: dict, path: Path) -> None:
     ax.grid(True, which="both", alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend()
+    if variants:
+        ax = axes[2]
+        main = result["variants"].get("batch")
+        labels = [
+            r["label"]
+            if r["batch"] == main or "batch" in r["label"]
+            else f"{r['label']} (batch {r['batch']})"
+            for r in variants
+        ]
+        ax.barh(range(len(variants)), [r["steps_per_s"] for r in variants], color="tab:green")
+        ax.set_yticks(range(len(variants)), labels, fontsize=7)
+        ax.invert_yaxis()
+        base = [
+            r["steps_per_s"]
+            for r in result.get("step_jax", {}).get("atlas", [])
+            if r.get("batch") == result["variants"].get("batch") and "steps_per_s" in r
+        ]
+        if base:
+            ax.axvline(base[0], color="k", ls=":", label="atlas, model settings")
+            ax.legend(fontsize=7, loc="lower right")
+        ax.set_xlabel("Atlas steps / s")
+        ax.set_title(f"model variants and solver settings (JAX, batch {main})")
+        ax.grid(True, axis="x", alpha=0.3)
     fig.suptitle(f"{result['backend']}: {result['device']}")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
