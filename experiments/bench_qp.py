@@ -131,6 +131,7 @@ def main(argv=None) -> int:
     fixed_warm = dict(tol=args.tol, max_iter=k, fixed_iterations=True, polish=False,
                       max_rho_updates=0)  # fmt: skip
     fixed_cold = dict(fixed_warm, max_iter=2 * k, max_rho_updates=1)
+    # fixed_warm_generic: a copy taken before the structure hint is added (below).
     mode_opts = {"cold": opts, "warm": opts, "fixed_cold": fixed_cold, "fixed_warm": fixed_warm,
                  "fixed_warm_generic": dict(fixed_warm)}  # fmt: skip
     out = Path(args.out)

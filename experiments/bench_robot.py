@@ -484,20 +484,14 @@ def _plot(result: dict, path: Path) -> None:
         ax.legend()
     if variants:
         ax = axes[2]
-        main = result["variants"].get("batch")
-        labels = [
-            r["label"]
-            if r["batch"] == main or "batch" in r["label"]
-            else f"{r['label']} (batch {r['batch']})"
-            for r in variants
-        ]
+        main = result["variants"].get("batch")  # rows at other batches name it in the label
         ax.barh(range(len(variants)), [r["steps_per_s"] for r in variants], color="tab:green")
-        ax.set_yticks(range(len(variants)), labels, fontsize=7)
+        ax.set_yticks(range(len(variants)), [r["label"] for r in variants], fontsize=7)
         ax.invert_yaxis()
         base = [
             r["steps_per_s"]
             for r in result.get("step_jax", {}).get("atlas", [])
-            if r.get("batch") == result["variants"].get("batch") and "steps_per_s" in r
+            if r.get("batch") == main and "steps_per_s" in r
         ]
         if base:
             ax.axvline(base[0], color="k", ls=":", label="atlas, model settings")

@@ -268,8 +268,8 @@ def tick_latency(
 
     ``interface="data"`` passes the whole ``mjx.Data`` to the compiled tick (as inside
     :func:`jaxloco.sim.simulate`); ``"qv"`` (controllers with ``reuse_data=False``) passes
-    only ``qpos, qvel``, as a robot's state estimator would: the ~0.5 ms of host dispatch
-    for the Data pytree's leaves is then not part of the tick."""
+    only ``qpos, qvel``, as a robot's state estimator would (measured: about the same cost;
+    flattening the Data pytree is not what a standalone tick pays for)."""
     params = ctl.default_params()
     d = jax.tree_util.tree_map(lambda x: x[0], sim.initial_data(robot, 1))
     state = ctl.init(params, d)
@@ -506,7 +506,7 @@ def main(argv=None) -> int:
                 save()
         if args.pin_cpu is not None:
             # One core for all of XLA's threads, as a real-time controller process would be
-            # run: small ops are no longer handed between cores.
+            # run (docs/control.md: small ops then stay on one core).
             pin_threads({args.pin_cpu})
             for name, iface in cases[::2]:
                 r = attempt(
