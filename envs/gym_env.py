@@ -90,13 +90,23 @@ def _check_action(action, shape: tuple[int, ...]) -> np.ndarray:
     return a
 
 
-def _host_info(state: State) -> dict[str, Any]:
-    """Episode labels and step metrics as NumPy (``rng`` and ``x0``-like arrays dropped)."""
-    info = {k: np.asarray(v) for k, v in state.metrics.items()}
+def _info_tree(state: State) -> dict[str, Any]:
+    """Episode labels and step metrics (device arrays; ``rng`` and non-arrays dropped)."""
+    info = dict(state.metrics)
     for k, v in state.info.items():
         if k != "rng" and hasattr(v, "shape"):
-            info[k] = np.asarray(v)
+            info[k] = v
     return info
+
+
+def _to_host(tree):
+    """``tree`` as NumPy. On the CPU ``np.asarray`` is a zero-copy view; on an accelerator
+    ``jax.device_get`` starts every leaf's copy before waiting on any, where one
+    ``np.asarray`` per leaf would wait on each in turn."""
+    leaves = jax.tree.leaves(tree)
+    if leaves and all(d.platform == "cpu" for d in leaves[0].devices()):
+        return jax.tree.map(np.asarray, tree)
+    return jax.tree.map(np.asarray, jax.device_get(tree))
 
 
 def _seed_key(seed: int) -> jax.Array:
@@ -153,7 +163,8 @@ class GymEnv(gymnasium.Env):
         self._key, self._state = self._reset_fn(self._key)
         self._steps = 0
         self._needs_reset = False
-        return np.array(self._state.obs, dtype=np.float32), _host_info(self._state)
+        obs, info = _to_host((self._state.obs, _info_tree(self._state)))
+        return obs.astype(np.float32), info
 
     def step(self, action):
         if self._needs_reset:
@@ -161,11 +172,12 @@ class GymEnv(gymnasium.Env):
         a = _check_action(action, self.action_space.shape)
         self._state = self._step_fn(self._state, jnp.asarray(a))
         self._steps += 1
-        terminated = bool(self._state.done > 0)
+        st = self._state
+        obs, reward, done, info = _to_host((st.obs, st.reward, st.done, _info_tree(st)))
+        terminated = bool(done > 0)
         truncated = (not terminated) and self._steps >= self.env.episode_length
         self._needs_reset = terminated or truncated
-        obs = np.array(self._state.obs, dtype=np.float32)
-        return obs, float(self._state.reward), terminated, truncated, _host_info(self._state)
+        return obs.astype(np.float32), float(reward), terminated, truncated, info
 
     def render(self):
         if self.render_mode is None:
@@ -265,25 +277,24 @@ class GymVectorEnv(VectorEnv):
         steps = jnp.zeros((self.num_envs,), jnp.int32)
         needs_reset = jnp.zeros((self.num_envs,), bool)
         self._carry = (keys, state, steps, needs_reset)
-        return np.array(state.obs, dtype=np.float32), self._info(state)
+        obs, info = _to_host((state.obs, _info_tree(state)))
+        return obs.astype(np.float32), self._with_masks(info)
 
     def step(self, actions):
         if self._carry is None:
             raise ValueError("call reset() before step()")
         a = _check_action(actions, self.action_space.shape)
-        self._carry, (obs, reward, terminated, truncated) = self._step_fn(
-            self._carry, jnp.asarray(a)
-        )
+        self._carry, out = self._step_fn(self._carry, jnp.asarray(a))
+        obs, reward, terminated, truncated, info = _to_host((*out, _info_tree(self._carry[1])))
         return (
-            np.array(obs, dtype=np.float32),
-            np.array(reward, dtype=np.float64),
-            np.array(terminated, dtype=bool),
-            np.array(truncated, dtype=bool),
-            self._info(self._carry[1]),
+            obs.astype(np.float32),
+            reward.astype(np.float64),
+            terminated.astype(bool),
+            truncated.astype(bool),
+            self._with_masks(info),
         )
 
-    def _info(self, state: State) -> dict[str, Any]:
-        info = _host_info(state)
+    def _with_masks(self, info: dict[str, Any]) -> dict[str, Any]:
         mask = np.ones((self.num_envs,), dtype=bool)
         for k in list(info):
             info["_" + k] = mask
