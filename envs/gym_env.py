@@ -170,7 +170,7 @@ class GymEnv(gymnasium.Env):
         if self._needs_reset:
             raise ValueError("the episode has ended (or not started): call reset() first")
         a = _check_action(action, self.action_space.shape)
-        self._state = self._step_fn(self._state, jnp.asarray(a))
+        self._state = self._step_fn(self._state, a)
         self._steps += 1
         st = self._state
         obs, reward, done, info = _to_host((st.obs, st.reward, st.done, _info_tree(st)))
@@ -284,7 +284,7 @@ class GymVectorEnv(VectorEnv):
         if self._carry is None:
             raise ValueError("call reset() before step()")
         a = _check_action(actions, self.action_space.shape)
-        self._carry, out = self._step_fn(self._carry, jnp.asarray(a))
+        self._carry, out = self._step_fn(self._carry, a)
         obs, reward, terminated, truncated, info = _to_host((*out, _info_tree(self._carry[1])))
         return (
             obs.astype(np.float32),

@@ -508,3 +508,13 @@ def test_brax_ppo_trains_on_vhip(vhip_env):
     assert np.isfinite(metrics["eval/episode_reward"])
     action, _ = make_policy(params, deterministic=True)(jnp.zeros((1, 5)), jax.random.PRNGKey(0))
     assert action.shape == (1, 1)
+
+
+def test_host_transfer_gives_numpy_for_every_leaf():
+    from jaxloco.envs.gym_env import _to_host
+
+    tree = {"a": jnp.arange(3.0), "b": (jnp.ones((2, 2), bool), jnp.int32(4))}
+    got = _to_host(tree)
+    assert all(isinstance(x, np.ndarray) for x in jax.tree.leaves(got))
+    np.testing.assert_array_equal(got["a"], [0.0, 1.0, 2.0])
+    assert got["b"][0].dtype == bool and int(got["b"][1]) == 4

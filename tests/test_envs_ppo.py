@@ -98,6 +98,19 @@ def test_bench_envs_budget_skips_and_writes_json(tmp_path):
         bench.main(["--out", str(out), "--envs", "NoSuchEnv"])
 
 
+def test_bench_gym_overhead_splits_a_step(tmp_path):
+    bench = _load("bench_gym_overhead")
+    out = tmp_path / "overhead.json"
+    argv = ["--out", str(out), "--envs", "LIPStepRecovery", "--batches", "2", "--steps", "5"]
+    assert bench.main(argv) == 0
+    (row,) = json.loads(out.read_text())["results"]["LIPStepRecovery"]
+    assert row["batch"] == 2 and row["n_leaves"] > 4
+    for key in ("jit_call_us", "transfer_per_leaf_us", "transfer_batched_us", "step_us"):
+        assert np.isfinite(row[key]) and row[key] > 0
+    with pytest.raises(ValueError, match="must be >= 1"):
+        bench.main(["--out", str(out), "--steps", "0"])
+
+
 def test_relative_icp_feature_is_scale_free(penv):
     # xi / c_x = 1 + a / omega: the same +-10 % ratio error must be visible at 3 cm and at
     # 0.3 mm (the absolute ICP offset vanishes there; the earlier policies lost the goal).

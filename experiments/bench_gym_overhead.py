@@ -1,0 +1,119 @@
+"""Where a Gymnasium vector-env step's time goes: the jitted call vs the host transfer.
+
+Usage::
+
+    .venv/bin/python experiments/bench_gym_overhead.py --out results/bench_gym_overhead.json
+
+For each reduced-model env and batch, in microseconds per step (median over ``--steps``):
+
+* ``jit_call_us``: the vector env's jitted step (vmapped step + autoreset), waited on;
+* ``transfer_per_leaf_us``: copying its outputs and info to NumPy one ``np.asarray`` per leaf,
+  which waits on each copy in turn (what ``GymVectorEnv.step`` did before session 6);
+* ``transfer_batched_us``: the same leaves through one ``jax.device_get``, which starts every
+  copy before waiting (what ``GymVectorEnv.step`` does on an accelerator now);
+* ``step_us``: the whole ``GymVectorEnv.step`` (action check, call, transfer, info masks).
+
+The two transfer rows are timed on the same fresh outputs (a new jitted call before each
+timed copy), so their ratio is a same-run comparison. On the CPU ``np.asarray`` is a
+zero-copy view and ``GymVectorEnv`` keeps it; the batched transfer matters on a GPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxloco.envs.gym_env import GymVectorEnv, _info_tree
+
+
+def _split(name: str, batch: int, steps: int) -> dict:
+    env = GymVectorEnv(name, batch)
+    env.reset(seed=0)
+    action = np.zeros(env.action_space.shape, np.float32)
+    for _ in range(3):
+        env.step(action)
+    carry, a = env._carry, jnp.asarray(action)
+
+    def fresh():
+        nonlocal carry
+        carry, out = env._step_fn(carry, a)
+        tree = (out, _info_tree(carry[1]))
+        return jax.block_until_ready(tree)
+
+    def timed(fn) -> float:
+        times = []
+        for _ in range(steps):
+            tree = fresh()
+            t0 = time.perf_counter()
+            fn(tree)
+            times.append(time.perf_counter() - t0)
+        return float(np.median(times) * 1e6)
+
+    def call_only(_):
+        fresh()
+
+    def per_leaf(tree):
+        jax.tree.map(np.asarray, tree)
+
+    def batched(tree):
+        jax.device_get(tree)
+
+    def whole(_):
+        env.step(action)
+
+    row = {
+        "batch": batch,
+        "n_leaves": len(jax.tree.leaves(fresh())),
+        "jit_call_us": timed(call_only),
+        "transfer_per_leaf_us": timed(per_leaf),
+        "transfer_batched_us": timed(batched),
+        "step_us": timed(whole),
+    }
+    row["per_leaf_over_batched"] = row["transfer_per_leaf_us"] / row["transfer_batched_us"]
+    return row
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--out", default="results/bench_gym_overhead.json")
+    p.add_argument("--envs", default="VHIPBalance,LIPStepRecovery")
+    p.add_argument("--batches", type=int, nargs="+", default=[1, 256, 4096])
+    p.add_argument("--steps", type=int, default=200, help="timed steps per row")
+    args = p.parse_args(argv)
+    if args.steps < 1 or min(args.batches) < 1:
+        raise ValueError("--steps and --batches must be >= 1")
+    doc = {
+        "benchmark": "bench_gym_overhead",
+        "backend": jax.default_backend(),
+        "device": str(jax.devices()[0].device_kind),
+        "host": platform.node(),
+        "jax": jax.__version__,
+        "steps": args.steps,
+        "results": {},
+    }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    for name in args.envs.split(","):
+        rows = doc["results"][name] = []
+        for b in args.batches:
+            rows.append(_split(name, b, args.steps))
+            r = rows[-1]
+            print(
+                f"{name:16s} batch {b:5d}: call {r['jit_call_us']:8.1f} us, transfer per leaf "
+                f"{r['transfer_per_leaf_us']:8.1f} / batched {r['transfer_batched_us']:8.1f} us, "
+                f"step {r['step_us']:8.1f} us",
+                flush=True,
+            )
+            out.write_text(json.dumps(doc, indent=2))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
