@@ -113,6 +113,16 @@ def _seed_key(seed: int) -> jax.Array:
     return jax.random.PRNGKey(int(seed) % (2**32))
 
 
+_seed_keys_jit = jax.jit(jax.vmap(jax.random.PRNGKey))
+
+
+def _seed_keys(seeds) -> jax.Array:
+    """``_seed_key`` of every seed, as one batched call: stacking per-seed keys makes one
+    concatenation with an operand per seed, whose compilation grows faster than linearly
+    (142 s for 16384 seeds on the CPU)."""
+    return _seed_keys_jit(np.asarray([int(s) % (2**32) for s in seeds], dtype=np.uint32))
+
+
 def _render_metadata(env, render_mode) -> dict:
     """Gymnasium ``metadata`` for ``env``; raises ``ValueError`` for an unknown render mode."""
     if render_mode is not None and render_mode not in env.render_modes:
@@ -259,8 +269,7 @@ class GymVectorEnv(VectorEnv):
         if seed is None:
             if self._carry is None:
                 base = np.random.SeedSequence().generate_state(1)[0]
-                seeds = [int(base) + i for i in range(self.num_envs)]
-                keys = jnp.stack([_seed_key(s) for s in seeds])
+                keys = _seed_keys(int(base) + i for i in range(self.num_envs))
             else:
                 keys = self._carry[0]
         else:
@@ -272,7 +281,7 @@ class GymVectorEnv(VectorEnv):
                     raise ValueError(
                         f"seed must be an int or {self.num_envs} ints; got {len(seeds)} seeds"
                     )
-            keys = jnp.stack([_seed_key(s) for s in seeds])
+            keys = _seed_keys(seeds)
         keys, state = self._reset_fn(keys)
         steps = jnp.zeros((self.num_envs,), jnp.int32)
         needs_reset = jnp.zeros((self.num_envs,), bool)

@@ -518,3 +518,12 @@ def test_host_transfer_gives_numpy_for_every_leaf():
     assert all(isinstance(x, np.ndarray) for x in jax.tree.leaves(got))
     np.testing.assert_array_equal(got["a"], [0.0, 1.0, 2.0])
     assert got["b"][0].dtype == bool and int(got["b"][1]) == 4
+
+
+def test_batched_seed_keys_equal_per_seed_keys():
+    from jaxloco.envs.gym_env import _seed_key, _seed_keys
+
+    seeds = [0, 1, 7, 2**31 - 1, 2**31, 2**32 - 1, 2**32 + 5, -3]
+    np.testing.assert_array_equal(
+        np.asarray(_seed_keys(seeds)), np.stack([np.asarray(_seed_key(s)) for s in seeds])
+    )
