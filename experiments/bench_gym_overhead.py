@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
@@ -30,6 +29,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxloco.envs.gym_env import GymVectorEnv, _info_tree
+
+from jaxloco._runinfo import run_info
 
 
 def _split(name: str, batch: int, steps: int) -> dict:
@@ -90,10 +91,7 @@ def main(argv=None) -> int:
         raise ValueError("--steps and --batches must be >= 1")
     doc = {
         "benchmark": "bench_gym_overhead",
-        "backend": jax.default_backend(),
-        "device": str(jax.devices()[0].device_kind),
-        "host": platform.node(),
-        "jax": jax.__version__,
+        **run_info(),
         "steps": args.steps,
         "results": {},
     }

@@ -21,13 +21,14 @@ import argparse
 import dataclasses
 import functools
 import json
-import platform
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
 from jaxloco.envs import AtlasBalance, brax_env
+
+from jaxloco._runinfo import run_info
 
 
 class _BudgetReached(Exception):
@@ -110,10 +111,7 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     doc = {
         "experiment": "train_atlas_ppo",
-        "backend": jax.default_backend(),
-        "device": str(jax.devices()[0].device_kind),
-        "host": platform.node(),
-        "jax": jax.__version__,
+        **run_info(),
         "env_config": dataclasses.asdict(env.config),
         "ppo": {**kwargs, "hidden_layer_sizes": list(hidden)},
         "budget_s": budget_s,

@@ -52,7 +52,6 @@ import functools
 import json
 import math
 import pickle
-import platform
 import sys
 import time
 from pathlib import Path
@@ -65,6 +64,7 @@ from jaxloco.envs.base import Env, State
 from jaxloco.envs.vhip_balance import VHIPBalanceConfig
 
 from jaxloco import vhip
+from jaxloco._runinfo import run_info
 
 LOOSE_TOLERANCE = vhip.BalanceTolerance(c_x=0.05, c_z=0.05, cd_x=0.2, cd_z=0.2)
 
@@ -749,10 +749,7 @@ def main(argv=None) -> int:
     doc = {
         "experiment": "train_vhip_ppo",
         "argv": list(argv) if argv is not None else sys.argv[1:],
-        "backend": jax.default_backend(),
-        "device": str(jax.devices()[0].device_kind),
-        "host": platform.node(),
-        "jax": jax.__version__,
+        **run_info(),
         "env_config": dataclasses.asdict(env.config),
         "training_task": dataclasses.asdict(task),
         "ppo": {
