@@ -484,20 +484,20 @@ def _plot(result: dict, path: Path) -> None:
         ax.legend()
     if variants:
         ax = axes[2]
-        main = result["variants"].get("batch")  # rows at other batches name it in the label
+        batch = result["variants"].get("batch")  # rows at other batches name it in the label
         ax.barh(range(len(variants)), [r["steps_per_s"] for r in variants], color="tab:green")
         ax.set_yticks(range(len(variants)), [r["label"] for r in variants], fontsize=7)
         ax.invert_yaxis()
         base = [
             r["steps_per_s"]
             for r in result.get("step_jax", {}).get("atlas", [])
-            if r.get("batch") == main and "steps_per_s" in r
+            if r.get("batch") == batch and "steps_per_s" in r
         ]
         if base:
             ax.axvline(base[0], color="k", ls=":", label="atlas, model settings")
             ax.legend(fontsize=7, loc="lower right")
         ax.set_xlabel("Atlas steps / s")
-        ax.set_title(f"model variants and solver settings (JAX, batch {main})")
+        ax.set_title(f"model variants and solver settings (JAX, batch {batch})")
         ax.grid(True, axis="x", alpha=0.3)
     fig.suptitle(f"{result['backend']}: {result['device']}")
     fig.tight_layout()

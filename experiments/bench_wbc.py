@@ -508,7 +508,8 @@ def main(argv=None) -> int:
             # One core for all of XLA's threads, as a real-time controller process would be
             # run (docs/control.md: small ops then stay on one core).
             pin_threads({args.pin_cpu})
-            for name, iface in cases[::2]:
+            # the default tick and the recomputing one through (qpos, qvel)
+            for name, iface in (cases[0], cases[2]):
                 r = attempt(
                     f"tick latency {name} ({iface}), pinned to CPU {args.pin_cpu}",
                     lambda n=name, i=iface: tick_latency(robot, n, ctls[n], n_ticks, interface=i),
