@@ -10,10 +10,13 @@ export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
 venv: $(STAMP)
 
 # Reinstalls only when the dependency declarations change.
-$(STAMP): pyproject.toml constraints.txt
+# The extras the test suite and the demo use (everything but the optional `warp`).
+EXTRAS := control,planner,envs,baselines,dev
+
+$(STAMP): pyproject.toml setup.py constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e '.[full,dev]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[$(EXTRAS)]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -43,7 +46,7 @@ format: $(STAMP)
 
 # Optional: MJX's Warp implementation (impl="warp"; tests/test_sim_warp.py runs under test-slow).
 warp: $(STAMP)
-	$(PY) -m pip install -q -c constraints.txt -e '.[full,dev,warp]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[$(EXTRAS),warp]'
 
 # Wheels for the GPU machine (cp312, no network there): see README "GPU".
 GPU_WHEELS := mujoco==3.17.0 mujoco-mjx==3.17.0 brax==0.14.2 gymnasium==1.4.0 jaxopt==0.8.5 \

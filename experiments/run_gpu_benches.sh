@@ -2,7 +2,9 @@
 # Runs the named benchmarks on a GPU machine of the device tool (see README "GPU").
 # Usage there: bash experiments/run_gpu_benches.sh OUTDIR "bench_vhip bench_qp ..." [SECONDS_EACH]
 # Extra arguments for one benchmark: ARGS_<name>, e.g. ARGS_bench_robot="--budget-s 400".
-# Installs the wheels carried in .whl/ (mujoco, mujoco-mjx, brax, ...) into /tmp/site first.
+# Installs the wheels carried in .whl/ (mujoco, mujoco-mjx, brax, ...) and then this checkout
+# itself (a regular, non-editable install, built offline with the image's setuptools) into
+# /tmp/site, so the benchmarks import jaxloco exactly as a user's installation would.
 set -u
 out=${1:?outdir}; names=${2:?names}; limit=${3:-150}
 # .whlgl/ (glfw, PyOpenGL: rendering only) is carried apart, so that a call carrying .whl/
@@ -12,8 +14,13 @@ for w in .whl .whlgl; do
     python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
         --target /tmp/site $w/*.whl >/dev/null 2>&1 || { echo "wheel install failed ($w)"; exit 1; }
 done
-# A warm machine keeps /tmp/site from an earlier call (see experiments/gpu_stage_warp.sh).
-if [ -d /tmp/site ]; then export PYTHONPATH=/tmp/site:$PWD; else export PYTHONPATH=$PWD; fi
+# A warm machine keeps /tmp/site from an earlier call (see experiments/gpu_stage_warp.sh);
+# --upgrade replaces the jaxloco installed there by an earlier call.
+python3 -m pip install -q --no-index --no-deps --no-build-isolation --no-cache-dir --upgrade \
+    --target /tmp/site . >/tmp/jaxloco-install.log 2>&1 \
+    || { tail -20 /tmp/jaxloco-install.log; echo "jaxloco install failed"; exit 1; }
+rm -rf build
+export PYTHONPATH=/tmp/site
 [ -f experiments/gpu_stage_warp.sh ] && bash experiments/gpu_stage_warp.sh
 export PYTHONUNBUFFERED=1 XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_triton_gemm_any=true"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader

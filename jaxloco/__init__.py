@@ -12,16 +12,8 @@ Heavier parts load on first use: :mod:`jaxloco.rollout`, :mod:`jaxloco.sweeps`,
 """
 
 import importlib
-import importlib.util
-import pathlib
 
 __version__ = "0.1.0"
-
-# A plain checkout on PYTHONPATH (no install; e.g. the GPU runner): pyproject maps the
-# repository's envs/ and planners/ to jaxloco.envs / jaxloco.planners only when installed.
-_ROOT = pathlib.Path(__file__).resolve().parents[1]
-if (_ROOT / "pyproject.toml").is_file() and importlib.util.find_spec("jaxloco.envs") is None:
-    __path__.append(str(_ROOT))  # noqa: F821 - the package's own search path
 
 _LAZY = (
     "lip",

@@ -1,0 +1,1 @@
+"""MJCF models of jaxloco (package data: ``importlib.resources.files("jaxloco.models")``)."""
