@@ -15,9 +15,15 @@ automatic) consumes one split of that key chain, so episodes are reproducible. I
 vector env, ``seed`` may be an int (sub-env ``i`` gets ``PRNGKey(s + i)``) or a list of
 ints, so sub-env ``i`` reproduces ``GymEnv.reset(seed=seeds[i])`` step by step.
 
+``reset(options={"reset_mask": m})`` (``m`` a boolean array, one entry per sub-env)
+resets only the sub-envs where ``m`` is true; the others keep their state, step count and
+pending autoreset, and their rows of the returned observation are their current ones.
+
 Actions are validated on the host: wrong shapes and non-finite values raise
 ``ValueError``; finite values outside ``[-1, 1]`` are clipped by the functional env.
-Time limits (``config.episode_length``) are applied here as truncation.
+Time limits are applied here as truncation, after ``min(config.episode_length,
+max_episode_steps)`` steps (``max_episode_steps``: what the registered spec or the caller
+gives, as Gymnasium's ``TimeLimit`` would apply it).
 """
 
 from __future__ import annotations
@@ -55,7 +61,7 @@ def _build(env, overrides) -> Env:
 _COMPILED: dict = {}
 
 
-def _compiled(env: Env, kind: str, build):
+def _compiled(env: Env, kind, build):
     """A jitted function shared by every front end over an equal env (same class and config),
     so that building a second ``GymEnv``/``GymVectorEnv`` does not compile again."""
     key = (type(env), env.config, kind)
@@ -123,6 +129,29 @@ def _seed_keys(seeds) -> jax.Array:
     return _seed_keys_jit(np.asarray([int(s) % (2**32) for s in seeds], dtype=np.uint32))
 
 
+def _time_limit(env: Env, max_episode_steps) -> int:
+    """``min(env.episode_length, max_episode_steps)``; ``ValueError`` below 1."""
+    if max_episode_steps is None:
+        return env.episode_length
+    if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
+        raise ValueError(f"max_episode_steps must be an integer >= 1; got {max_episode_steps!r}")
+    return min(env.episode_length, int(max_episode_steps))
+
+
+def _reset_mask(options: dict | None, num_envs: int) -> np.ndarray | None:
+    """The checked ``options["reset_mask"]`` (Gymnasium's contract), or ``None``."""
+    if not options or "reset_mask" not in options:
+        return None
+    mask = options["reset_mask"]
+    if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_:
+        raise ValueError(f"options['reset_mask'] must be a NumPy bool array; got {mask!r}")
+    if mask.shape != (num_envs,):
+        raise ValueError(f"options['reset_mask'] must have shape ({num_envs},); got {mask.shape}")
+    if not mask.any():
+        raise ValueError("options['reset_mask'] must reset at least one sub-env")
+    return mask
+
+
 def _render_metadata(env, render_mode) -> dict:
     """Gymnasium ``metadata`` for ``env``; raises ``ValueError`` for an unknown render mode."""
     if render_mode is not None and render_mode not in env.render_modes:
@@ -139,6 +168,7 @@ class GymEnv(gymnasium.Env):
       env: a functional :class:`~jaxloco.envs.Env`, its class or registered name (built
         with ``**overrides``).
       render_mode: ``None`` or ``"rgb_array"`` (MuJoCo-backed envs only).
+      max_episode_steps: truncate after ``min(episode_length, max_episode_steps)`` steps.
       **overrides: config overrides when ``env`` is a class or name.
     """
 
@@ -147,8 +177,15 @@ class GymEnv(gymnasium.Env):
     # instance narrows it to its env's own modes and rejects the others.
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
-    def __init__(self, env: Env | type[Env] | str, render_mode: str | None = None, **overrides):
+    def __init__(
+        self,
+        env: Env | type[Env] | str,
+        render_mode: str | None = None,
+        max_episode_steps: int | None = None,
+        **overrides,
+    ):
         self.env = _build(env, overrides)
+        self.time_limit = _time_limit(self.env, max_episode_steps)
         self.metadata = _render_metadata(self.env, render_mode)
         self.render_mode = render_mode
         self.observation_space, self.action_space = _spaces(self.env)
@@ -185,7 +222,7 @@ class GymEnv(gymnasium.Env):
         st = self._state
         obs, reward, done, info = _to_host((st.obs, st.reward, st.done, _info_tree(st)))
         terminated = bool(done > 0)
-        truncated = (not terminated) and self._steps >= self.env.episode_length
+        truncated = (not terminated) and self._steps >= self.time_limit
         self._needs_reset = terminated or truncated
         return obs.astype(np.float32), float(reward), terminated, truncated, info
 
@@ -212,6 +249,8 @@ class GymVectorEnv(VectorEnv):
       env: a functional env, its class or registered name (built with ``**overrides``).
       num_envs: number of sub-envs (the batch size).
       render_mode: ``None`` or ``"rgb_array"`` (renders sub-env 0).
+      max_episode_steps: truncate after ``min(episode_length, max_episode_steps)`` steps
+        (``gymnasium.make_vec`` passes the registered spec's value).
       **overrides: config overrides when ``env`` is a class or name.
     """
 
@@ -220,11 +259,13 @@ class GymVectorEnv(VectorEnv):
         env: Env | type[Env] | str,
         num_envs: int,
         render_mode: str | None = None,
+        max_episode_steps: int | None = None,
         **overrides,
     ):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1; got {num_envs!r}")
         self.env = _build(env, overrides)
+        self.time_limit = _time_limit(self.env, max_episode_steps)
         self.num_envs = int(num_envs)
         self.metadata = {
             "autoreset_mode": AutoresetMode.NEXT_STEP,
@@ -237,7 +278,12 @@ class GymVectorEnv(VectorEnv):
         self._reset_fn = _compiled(
             self.env, "vector_reset", lambda: jax.vmap(_reset_chain(self.env))
         )
-        self._step_fn = _compiled(self.env, "vector_step", lambda: self._step_batch)
+        self._step_fn = _compiled(
+            self.env, ("vector_step", self.time_limit), lambda: self._step_batch
+        )
+        self._masked_reset_fn = _compiled(
+            self.env, "vector_masked_reset", lambda: self._masked_reset
+        )
         self._carry = None  # (keys, state, steps, needs_reset)
 
     def _step_batch(self, carry, actions):
@@ -254,10 +300,28 @@ class GymVectorEnv(VectorEnv):
         keys = pick(new_keys, keys)
         steps = jnp.where(needs_reset, 0, steps + 1)
         terminated = (state.done > 0) & ~needs_reset
-        truncated = (steps >= self.env.episode_length) & ~terminated & ~needs_reset
+        truncated = (steps >= self.time_limit) & ~terminated & ~needs_reset
         reward = jnp.where(needs_reset, 0.0, state.reward)
         carry = (keys, state, steps, terminated | truncated)
         return carry, (state.obs, reward, terminated, truncated)
+
+    def _masked_reset(self, carry, keys, mask):
+        """Reset the sub-envs where ``mask``; the others keep their carry."""
+        old_keys, old_state, steps, needs_reset = carry
+        new_keys, fresh = jax.vmap(_reset_chain(self.env))(keys)
+
+        def pick(a, b):
+            m = mask.reshape(mask.shape + (1,) * (a.ndim - 1))
+            return jnp.where(m, a, b)
+
+        state = jax.tree.map(pick, fresh, old_state)
+        carry = (
+            pick(new_keys, old_keys),
+            state,
+            jnp.where(mask, 0, steps),
+            needs_reset & ~mask,
+        )
+        return carry, state
 
     @property
     def state(self) -> State | None:
@@ -265,7 +329,14 @@ class GymVectorEnv(VectorEnv):
         return None if self._carry is None else self._carry[1]
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
-        """Reset every sub-env. ``seed``: ``None``, an int, or one int per sub-env."""
+        """Reset every sub-env, or those of ``options["reset_mask"]``.
+
+        ``seed``: ``None`` (continue each sub-env's key chain), an int (sub-env ``i`` gets
+        ``seed + i``) or one int per sub-env; with a mask, only the masked sub-envs use it.
+        """
+        mask = _reset_mask(options, self.num_envs)
+        if mask is not None and not mask.all() and self._carry is None:
+            raise ValueError("options['reset_mask'] needs a previous reset of every sub-env")
         if seed is None:
             if self._carry is None:
                 base = np.random.SeedSequence().generate_state(1)[0]
@@ -282,6 +353,10 @@ class GymVectorEnv(VectorEnv):
                         f"seed must be an int or {self.num_envs} ints; got {len(seeds)} seeds"
                     )
             keys = _seed_keys(seeds)
+        if mask is not None and not mask.all():
+            self._carry, state = self._masked_reset_fn(self._carry, keys, mask)
+            obs, info = _to_host((state.obs, _info_tree(state)))
+            return obs.astype(np.float32), self._with_masks(info, mask)
         keys, state = self._reset_fn(keys)
         steps = jnp.zeros((self.num_envs,), jnp.int32)
         needs_reset = jnp.zeros((self.num_envs,), bool)
@@ -303,8 +378,9 @@ class GymVectorEnv(VectorEnv):
             self._with_masks(info),
         )
 
-    def _with_masks(self, info: dict[str, Any]) -> dict[str, Any]:
-        mask = np.ones((self.num_envs,), dtype=bool)
+    def _with_masks(self, info: dict[str, Any], mask: np.ndarray | None = None) -> dict[str, Any]:
+        """Gymnasium's ``_key`` masks: which sub-envs' ``info[key]`` rows are new."""
+        mask = np.ones((self.num_envs,), dtype=bool) if mask is None else mask.copy()
         for k in list(info):
             info["_" + k] = mask
         return info

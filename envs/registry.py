@@ -21,6 +21,9 @@ _ENVS: dict[str, str] = {
     "LIPStepRecovery": "jaxloco.envs.lip_step_recovery:LIPStepRecovery",
     "AtlasBalance": "jaxloco.envs.atlas_balance:AtlasBalance",
 }
+# The default configs' episode_length (a test checks them), so that registering the
+# Gymnasium specs imports no env module (Atlas would import MJX).
+_EPISODE_LENGTH: dict[str, int] = {"VHIPBalance": 150, "LIPStepRecovery": 10, "AtlasBalance": 250}
 ENV_NAMES: tuple[str, ...] = tuple(_ENVS)
 _GYM_VERSION = "v0"
 
@@ -51,8 +54,12 @@ def register_gymnasium() -> list[str]:
     """Register every env with Gymnasium (idempotent); returns the ids registered.
 
     Single envs use :class:`~jaxloco.envs.GymEnv`, ``make_vec`` uses
-    :class:`~jaxloco.envs.GymVectorEnv` (``vector_entry_point``). Time limits are applied
-    by the envs themselves (``config.episode_length``), so no ``TimeLimit`` wrapper is added.
+    :class:`~jaxloco.envs.GymVectorEnv` (``vector_entry_point``). Each spec's
+    ``max_episode_steps`` is the default config's ``episode_length``: ``gymnasium.make``
+    adds its ``TimeLimit`` and ``make_vec`` passes it to the vector env, and both truncate
+    at ``min(episode_length, max_episode_steps)``, so a longer ``episode_length`` override
+    also needs ``max_episode_steps`` (``gymnasium.make(id, episode_length=500,
+    max_episode_steps=500)``).
     """
     import gymnasium
 
@@ -64,6 +71,7 @@ def register_gymnasium() -> list[str]:
                 id=env_id,
                 entry_point="jaxloco.envs.gym_env:GymEnv",
                 vector_entry_point="jaxloco.envs.gym_env:GymVectorEnv",
+                max_episode_steps=_EPISODE_LENGTH[name],
                 kwargs={"env": name},
             )
         ids.append(env_id)

@@ -126,6 +126,53 @@ def test_autoreset_is_next_step(vhip_env):
     np.testing.assert_allclose(single.reset()[0], obs_a[0], atol=VECTOR_ATOL)
 
 
+def test_reset_mask_resets_only_the_masked_sub_envs():
+    venv = GymVectorEnv(VHIPBalance, num_envs=3, episode_length=SHORT)
+    venv.reset(seed=0)
+    a = np.zeros((3, 1), np.float32)
+    for _ in range(2):
+        before, *_ = venv.step(a)
+    mask = np.array([True, False, True])
+    obs, info = venv.reset(options={"reset_mask": mask})
+    np.testing.assert_array_equal(obs[1], before[1])  # kept
+    # A masked sub-env continues its key chain: its second episode of seed 0 + i.
+    for i in (0, 2):
+        single = GymEnv(VHIPBalance, episode_length=SHORT)
+        single.reset(seed=i)
+        np.testing.assert_allclose(obs[i], single.reset()[0], atol=VECTOR_ATOL)
+    np.testing.assert_array_equal(info["_capturable"], mask)
+    # Sub-env 1 keeps its step count: it truncates SHORT - 2 steps later, the others not.
+    for _ in range(SHORT - 2):
+        _, _, term, trunc, _ = venv.step(a)
+    assert not term.any() and trunc.tolist() == [False, True, False]
+    # A reseeded mask uses the given seeds for the masked sub-envs only.
+    obs, _ = venv.reset(seed=[7, 8, 9], options={"reset_mask": np.array([False, True, False])})
+    np.testing.assert_allclose(obs[1], GymEnv(VHIPBalance).reset(seed=8)[0], atol=VECTOR_ATOL)
+    for bad in (np.array([1, 0, 1]), np.zeros(3, bool), np.ones(2, bool), [True] * 3):
+        with pytest.raises(ValueError, match="reset_mask"):
+            venv.reset(options={"reset_mask": bad})
+    with pytest.raises(ValueError, match="previous reset"):
+        GymVectorEnv(VHIPBalance, num_envs=3).reset(options={"reset_mask": mask})
+
+
+def test_registered_specs_carry_max_episode_steps():
+    for name in REDUCED:  # AtlasBalance: tests/test_envs_atlas.py
+        spec = gymnasium.spec(envs.gym_id(name))
+        cls = envs.get_env_class(name)
+        assert spec.max_episode_steps == cls.default_config().episode_length
+    env = gymnasium.make(envs.gym_id("VHIPBalance"))
+    assert isinstance(env, gymnasium.wrappers.TimeLimit)
+    # make_vec passes the spec's limit; the vector env truncates at the smaller of the two.
+    for kwargs, limit in (({"episode_length": 3}, 3), ({"max_episode_steps": 2}, 2)):
+        venv = gymnasium.make_vec(envs.gym_id("VHIPBalance"), num_envs=2, **kwargs)
+        assert venv.time_limit == limit
+        venv.reset(seed=0)
+        truncs = [venv.step(np.zeros((2, 1), np.float32))[3].all() for _ in range(limit)]
+        assert truncs == [False] * (limit - 1) + [True]
+    with pytest.raises(ValueError, match="max_episode_steps"):
+        GymVectorEnv(VHIPBalance, num_envs=2, max_episode_steps=0)
+
+
 @pytest.mark.parametrize("name", REDUCED)
 def test_no_recompilation_after_first_step(name):
     env = GymEnv(name, episode_length=SHORT)
