@@ -14,15 +14,22 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import os
 
-import jax
-import jax.numpy as jnp
-import numpy as np
-from mujoco import mjx
+from ._gl import select_offscreen_gl
 
-from jaxloco import robot as rb
+select_offscreen_gl()  # before anything imports mujoco: it fixes its GL back end then
 
-from .base import Env, State
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from mujoco import mjx  # noqa: E402
+
+from jaxloco import robot as rb  # noqa: E402
+from jaxloco.control.render import stand_view  # noqa: E402
+
+from .base import Env, State  # noqa: E402
 
 __all__ = ["AtlasBalance", "AtlasBalanceConfig"]
 
@@ -281,25 +288,35 @@ class AtlasBalance(Env):
         )
 
     def render(self, state: State, width: int = 320, height: int = 240) -> np.ndarray:
-        """An RGB image ``(height, width, 3)`` uint8 of one (unbatched) state.
+        """An RGB image ``(height, width, 3)`` uint8 of one (unbatched) state, seen as the
+        ``stand`` GIF sees the robot (:func:`jaxloco.control.render.stand_view`).
 
-        Needs an offscreen OpenGL context (``MUJOCO_GL=egl`` on GPU machines, ``osmesa``
-        with libOSMesa on CPU machines).
+        Needs an offscreen OpenGL context: ``MUJOCO_GL=egl`` or ``osmesa``, chosen on import
+        when unset on a headless machine (:mod:`jaxloco.envs._gl`).
+
+        Raises:
+          RuntimeError: if MuJoCo cannot open a GL context (says what to set).
         """
-        import mujoco
-
         mj = self.robot.mj_model
         if self._renderer is None or (self._renderer.width, self._renderer.height) != (
             width,
             height,
         ):
             self.close()
-            self._renderer = mujoco.Renderer(mj, height, width)
+            try:
+                self._renderer = mujoco.Renderer(mj, height, width)
+            except (mujoco.FatalError, AttributeError, NameError) as e:
+                raise RuntimeError(
+                    "MuJoCo could not open an offscreen OpenGL context (MUJOCO_GL="
+                    f"{os.environ.get('MUJOCO_GL', '')!r}): {e}. Set MUJOCO_GL=egl or "
+                    "MUJOCO_GL=osmesa before mujoco is imported."
+                ) from e
         data = mjx.get_data(mj, jax.device_get(state.pipeline_state))
-        camera = mujoco.MjvCamera()
-        camera.lookat[:] = data.qpos[:3]
-        camera.distance, camera.azimuth, camera.elevation = 3.0, 90.0, -15.0
-        self._renderer.update_scene(data, camera)
+        # mjx.Data has no light or camera poses: without this the scene's lights sit at
+        # the origin and the frame is dark.
+        mujoco.mj_forward(mj, data)
+        camera, option = stand_view(data.qpos)
+        self._renderer.update_scene(data, camera=camera, scene_option=option)
         return np.asarray(self._renderer.render(), dtype=np.uint8)
 
     def close(self) -> None:

@@ -6,6 +6,7 @@ References: MuJoCo C (``mujoco.mj_step``) for one control period; Gymnasium's ``
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -22,19 +23,61 @@ MJX_VS_C_ATOL = 3e-2  # qpos after one 0.02 s period: float32 MJX vs float64 C; 
 # down in this period and the ankles differ by ~0.02 rad (contact solver), the rest by < 1e-3
 
 
-def _offscreen_gl_works() -> bool:
-    """Whether MuJoCo can open an offscreen GL context here (checked in a subprocess)."""
-    code = (
-        "import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>');"
-        "r = mujoco.Renderer(m, 8, 8); r.close()"
+def _headless_env() -> dict:
+    """This process's environment without a GL choice or a display (a headless machine)."""
+    env = dict(os.environ)
+    for name in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY"):
+        env.pop(name, None)
+    return env
+
+
+def _run_headless(code: str, timeout: float) -> dict:
+    """Run ``code`` in a child process without ``MUJOCO_GL``; its last stdout line is JSON."""
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env=_headless_env(),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
-    try:
-        return subprocess.run([sys.executable, "-c", code], timeout=60).returncode == 0
-    except (OSError, subprocess.TimeoutExpired):
-        return False
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-GL = _offscreen_gl_works() if os.environ.get("MUJOCO_GL") else False
+# The env's frame of the stand keyframe against the stand GIF's view of the same state:
+# equal images, and every body with geometry visible (segmentation of that view).
+_RENDER_CHECK = """
+import json, os
+from jaxloco.envs import AtlasBalance  # picks MUJOCO_GL before mujoco is imported
+from jaxloco.envs.base import State
+import mujoco
+import numpy as np
+from mujoco import mjx
+from jaxloco.control.render import stand_view
+
+env = AtlasBalance()
+mj = env.robot.mj_model
+d = mujoco.MjData(mj)
+d.qpos[:] = env.robot.keyframes["stand"]
+mujoco.mj_forward(mj, d)
+zero = np.zeros(())
+state = State(mjx.put_data(mj, d), np.zeros(env.observation_size), zero, zero, {}, {})
+w, h = 160, 120
+img = env.render(state, width=w, height=h)
+r = mujoco.Renderer(mj, h, w)
+cam, opt = stand_view(d.qpos)
+r.update_scene(d, camera=cam, scene_option=opt)
+same = bool(np.array_equal(img, r.render()))
+r.enable_segmentation_rendering()
+r.update_scene(d, camera=cam, scene_option=opt)
+seg = r.render()
+ids = seg[..., 0][seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)]
+seen = {int(mj.geom_bodyid[i]) for i in np.unique(ids)} - {0}
+bodies = {int(b) for b in mj.geom_bodyid} - {0}
+print(json.dumps({"gl": os.environ.get("MUJOCO_GL"), "shape": list(img.shape),
+                  "dtype": str(img.dtype), "same": same, "bodies_seen": len(seen),
+                  "bodies": len(bodies)}))
+"""
 
 
 def test_atlas_config_and_spaces():
@@ -120,24 +163,62 @@ def test_atlas_push_and_termination(atlas):
     assert np.all(np.isfinite(np.asarray(bad.obs)))
 
 
-@pytest.mark.slow
-def test_atlas_check_env():
+def test_atlas_spec_max_episode_steps():
     import gymnasium
-    from gymnasium.utils.env_checker import check_env
 
     from jaxloco import envs
 
-    env = gymnasium.make(envs.gym_id("AtlasBalance"))
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*infinity.*")
-        check_env(env.unwrapped, skip_render_check=not GL)
+    spec = gymnasium.spec(envs.gym_id("AtlasBalance"))
+    assert spec.max_episode_steps == AtlasBalance.default_config().episode_length
+
+
+def test_atlas_renders_the_whole_body_without_mujoco_gl():
+    """Without ``MUJOCO_GL`` (headless) the env picks an offscreen back end itself (MuJoCo's
+    GLFW default ends in ``FatalError``), lights the scene and shows every body, as the
+    ``stand`` GIF's camera does."""
+    got = _run_headless(_RENDER_CHECK, timeout=600)
+    assert got["gl"] in ("egl", "osmesa")
+    assert got["shape"] == [120, 160, 3] and got["dtype"] == "uint8"
+    assert got["same"]
+    assert got["bodies_seen"] == got["bodies"]
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not GL, reason="no offscreen OpenGL (set MUJOCO_GL=egl or osmesa)")
-def test_atlas_render_rgb_array(atlas):
-    env, reset, _ = atlas
-    img = env.render(reset(jax.random.PRNGKey(0)), width=64, height=48)
-    assert img.shape == (48, 64, 3) and img.dtype == np.uint8
-    assert img.std() > 0
-    env.close()
+def test_atlas_check_env_without_mujoco_gl():
+    code = """
+import json, warnings
+import gymnasium
+from gymnasium.utils.env_checker import check_env
+from jaxloco import envs
+env = gymnasium.make(envs.gym_id("AtlasBalance"), render_mode="rgb_array")
+with warnings.catch_warnings():
+    warnings.filterwarnings("ignore", message=".*infinity.*")
+    check_env(env.unwrapped)
+frame = env.render()
+print(json.dumps({"shape": list(frame.shape)}))
+"""
+    assert _run_headless(code, timeout=1800)["shape"] == [240, 320, 3]
+
+
+def test_render_without_gl_context_is_a_clear_error():
+    """``mujoco`` imported first with no ``MUJOCO_GL`` on a headless machine: GLFW cannot
+    open a context; the env says what to set instead of MuJoCo's ``FatalError``."""
+    code = """
+import json
+import mujoco  # GLFW, chosen before the env could choose
+from jaxloco.envs import AtlasBalance
+from jaxloco.envs.base import State
+from mujoco import mjx
+import numpy as np
+env = AtlasBalance()
+d = mujoco.MjData(env.robot.mj_model)
+mujoco.mj_forward(env.robot.mj_model, d)
+state = State(mjx.put_data(env.robot.mj_model, d), np.zeros(100), 0.0, 0.0, {}, {})
+try:
+    env.render(state, 16, 16)
+    print(json.dumps({"error": None}))
+except RuntimeError as e:
+    print(json.dumps({"error": str(e)}))
+"""
+    got = _run_headless(code, timeout=600)
+    assert got["error"] is not None and "MUJOCO_GL=egl" in got["error"]

@@ -12,6 +12,22 @@ import sys
 import numpy as np
 
 
+def stand_view(qpos: np.ndarray):
+    """The camera and scene options of the stand GIF, aimed at the robot at ``qpos``.
+
+    Returns:
+      ``(mujoco.MjvCamera, mujoco.MjvOption)`` for ``mujoco.Renderer.update_scene``.
+    """
+    import mujoco
+
+    cam = mujoco.MjvCamera()
+    cam.distance, cam.elevation, cam.azimuth = 3.5, -15.0, 120.0
+    cam.lookat[:] = [qpos[0], qpos[1], 0.8]
+    opt = mujoco.MjvOption()
+    opt.geomgroup[:4] = 1  # the Atlas model's body geometry is collision-only (group 3)
+    return cam, opt
+
+
 def render_gif(qpos: np.ndarray, path: str, fps: float, width: int = 360, height: int = 270):
     """Render frames of the ``atlas`` model at each ``qpos`` row and write a GIF."""
     import mujoco
@@ -23,16 +39,12 @@ def render_gif(qpos: np.ndarray, path: str, fps: float, width: int = 360, height
     m = mujoco.MjModel.from_xml_path(str(MODELS_DIR / MODELS["atlas"]))
     d = mujoco.MjData(m)
     renderer = mujoco.Renderer(m, height, width)
-    cam = mujoco.MjvCamera()
-    cam.distance, cam.elevation, cam.azimuth = 3.5, -15.0, 120.0
-    opt = mujoco.MjvOption()
-    opt.geomgroup[:4] = 1  # the Atlas model's body geometry is collision-only (group 3)
     frames = []
     step = max(1, int(round(fps / 25.0)))  # about 25 frames per second of sim time
     for q in qpos[::step]:
         d.qpos[:] = q
         mujoco.mj_forward(m, d)
-        cam.lookat[:] = [q[0], q[1], 0.8]
+        cam, opt = stand_view(q)
         renderer.update_scene(d, camera=cam, scene_option=opt)
         frames.append(Image.fromarray(renderer.render()))
     duration_ms = int(1000 * step / fps)
