@@ -1,18 +1,12 @@
-"""One call from a scenario to a verified plan document."""
+"""One call from a scenario to a verified plan document (thesis chapter 5)."""
 
 from __future__ import annotations
 
-from . import minlp
-from .document import make_plan, verify
+from .document import make_plan
+from .problem import build
 from .scenario import Scenario, load_scenario
-
-
-class VerificationError(ValueError):
-    """A plan violates a constraint beyond tolerance (a solver or formulation bug)."""
-
-    def __init__(self, message: str, report: dict):
-        super().__init__(message)
-        self.report = report
+from .solve import check_time_limit, solve_problem
+from .verifier import VerificationError, verify
 
 
 def plan(
@@ -36,30 +30,32 @@ def plan(
         timing: "variable" or "fixed" (Table 5.3).
         durations: piece durations for fixed timing (default: the scenario's).
         dx_mm: Δx of the displaced region (Table 5.4), applied when ``scenario`` is a spec.
-        profile: SCIP settings profile (``minlp.PROFILES``).
-        formulation: "tight" or "thesis" (``minlp.build``).
-        time_limit: SCIP time limit (CPU seconds).
+        profile: SCIP settings profile (:data:`jaxloco.planners.PROFILES`).
+        formulation: "tight" or "thesis" (:func:`jaxloco.planners.build`).
+        time_limit: CPU seconds for the solve (``None``: no limit); finite and > 0.
         seed: SCIP permutation seed (performance variability, 5.7.3); for ``"sequence"``,
             the tie order of the candidate sequences (``None``: lexicographic).
         verbose: show SCIP's log.
         check: run :func:`verify` and raise if the plan violates a constraint.
         strategy: "sequence" (default: contact-sequence search,
-            :mod:`jaxloco.planners.sequence`), "direct" (SCIP on the MINLP, the thesis's
-            method) or "mccormick" (relaxation warm start).
+            :mod:`jaxloco.planners.search`), "direct" (SCIP on the MINLP, the thesis's
+            method) or "mccormick" (relaxation warm start, 5.4.9).
 
     Returns:
         A ``jaxloco.plan/1`` document (dict), with ``verification`` holding the report.
 
     Raises:
-        ScenarioError: malformed scenario. PlanningError: no feasible plan found.
+        ScenarioError: malformed scenario. ValueError: a bad option (e.g. a time limit
+            that is not finite and > 0). PlanningError: no feasible plan found.
         VerificationError: the plan fails :func:`verify`.
     """
+    check_time_limit(time_limit)
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario, dx_mm=dx_mm)
     elif dx_mm:
         scenario = scenario.with_dx(dx_mm)
-    problem = minlp.build(scenario, timing=timing, durations=durations, formulation=formulation)
-    solution = minlp.solve_problem(
+    problem = build(scenario, timing=timing, durations=durations, formulation=formulation)
+    solution = solve_problem(
         problem, profile, time_limit=time_limit, seed=seed, verbose=verbose, strategy=strategy
     )
     doc = make_plan(problem, solution)
@@ -74,3 +70,6 @@ def plan(
                 report,
             )
     return doc
+
+
+__all__ = ["VerificationError", "plan"]

@@ -1,4 +1,4 @@
-"""Tests for jaxloco.planners.sequence: the contact-sequence search strategy."""
+"""Tests of the contact-sequence search: enumeration, foothold LPs, the fixed-sequence NLPs."""
 
 from __future__ import annotations
 
@@ -13,14 +13,15 @@ from hypothesis import strategies as st
 pytest.importorskip("pyscipopt")
 pytest.importorskip("casadi")
 
-from jaxloco.planners import minlp  # noqa: E402
+from jaxloco.planners import nlp_stages as stages  # noqa: E402
+from jaxloco.planners import regions  # noqa: E402
 from jaxloco.planners import scenario as sc_mod  # noqa: E402
-from jaxloco.planners import sequence as sq  # noqa: E402
 
 from jaxloco import planners as pl  # noqa: E402
 
 _TIME_LIMIT = 60.0  # CPU s; scenario 1 takes well under 1 s
 _VIOLATION = 1e-7  # accepted NLP constraint violation (as in solve_sequences)
+SWING = pl.SWING
 
 
 def _rules_ok(s: np.ndarray, k0, kf, n_e: int) -> bool:
@@ -29,18 +30,18 @@ def _rules_ok(s: np.ndarray, k0, kf, n_e: int) -> bool:
     if any(s[0, j] != k0[j] for j in range(n_c)) or any(s[-1, j] != kf[j] for j in range(n_c)):
         return False
     for i in range(n_p):
-        if np.all(s[i] == sq.SWING):
+        if np.all(s[i] == SWING):
             return False  # flight phase
     for j in range(n_c):
         for i in range(1, n_p):
             a, b = s[i - 1, j], s[i, j]
-            if a == sq.SWING and b == sq.SWING:
+            if a == SWING and b == SWING:
                 return False  # two swing pieces in a row
             # l1 norm of the indicator difference <= 1
             za, zb = np.zeros(n_e), np.zeros(n_e)
-            if a != sq.SWING:
+            if a != SWING:
                 za[a] = 1
-            if b != sq.SWING:
+            if b != SWING:
                 zb[b] = 1
             if np.abs(za - zb).sum() > 1:
                 return False
@@ -53,24 +54,24 @@ def test_candidate_sequences_scenario1_match_brute_force():
     n_p, n_c, n_e = s1.num_pieces, len(s1.contacts), len(s1.regions)
     k0 = [c.region for c in s1.contacts]
     brute = set()
-    for flat in itertools.product([sq.SWING, *range(n_e)], repeat=n_p * n_c):
+    for flat in itertools.product([SWING, *range(n_e)], repeat=n_p * n_c):
         s = np.array(flat).reshape(n_p, n_c)
         if _rules_ok(s, k0, list(s1.final_regions), n_e):
             brute.add(s.tobytes())
-    got = {s.tobytes() for s in sq.candidate_sequences(s1)}
+    got = {s.tobytes() for s in pl.candidate_sequences(s1)}
     assert got == brute and len(got) == 2
 
 
 def test_candidate_sequences_scenario2_obey_rules_and_steps():
     s2 = pl.load_scenario("2")
-    seqs = sq.candidate_sequences(s2, max_sequences=200, lp_filter=False)
+    seqs = pl.candidate_sequences(s2, max_sequences=200, lp_filter=False)
     assert seqs
-    dist = minlp.region_inf_distances(s2)
+    dist = regions.region_inf_distances(s2)
     k0 = [c.region for c in s2.contacts]
     for s in seqs:
         assert _rules_ok(s, k0, list(s2.final_regions), len(s2.regions))
         for j in range(s.shape[1]):
-            track = [k for k in s[:, j] if k != sq.SWING]
+            track = [k for k in s[:, j] if k != SWING]
             for a, b in zip(track, track[1:], strict=False):
                 assert dist[a, b] <= s2.parameters["delta_r_max"] + 1e-6
 
@@ -79,24 +80,24 @@ def test_foothold_lp_rejects_too_long_step():
     """E1 -> E2 -> E4 without a re-step: the right foot reaches x <= 0.723 on E2, and E4
     starts at x = 1.5, more than delta_r_max = 0.7 away."""
     s2 = pl.load_scenario("2")
-    sw = sq.SWING
+    sw = SWING
     direct = np.array([[0, 0], [sw, 0], [1, sw], [sw, 1], [3, sw], [3, 3], [3, 3], [3, 3],
                        [3, 3], [3, 3]])  # fmt: skip
-    assert not sq.footholds_feasible(s2, direct)
+    assert not pl.footholds_feasible(s2, direct)
     s1 = pl.load_scenario("1")
-    assert sq.footholds_feasible(s1, np.array([[0, 0], [sw, 0], [1, sw], [1, 1]]))
+    assert pl.footholds_feasible(s1, np.array([[0, 0], [sw, 0], [1, sw], [1, 1]]))
     # Without Δr the long step is fine: the LP is what rejects it.
     d = copy.deepcopy(s2.raw)
     d["parameters"]["delta_r_max"] = 2.0
-    assert sq.footholds_feasible(sc_mod.parse_scenario(d), direct)
+    assert pl.footholds_feasible(sc_mod.parse_scenario(d), direct)
 
 
 @pytest.fixture(scope="module")
 def seq_solved():
     """Scenario 1, variable timing, one sequence search shared by the tests below."""
     s1 = pl.load_scenario("1")
-    prob = minlp.build(s1, "variable")
-    sol = minlp.solve_problem(prob, time_limit=_TIME_LIMIT, strategy="sequence")
+    prob = pl.build(s1, "variable")
+    sol = pl.solve_problem(prob, time_limit=_TIME_LIMIT, strategy="sequence")
     return prob, sol
 
 
@@ -118,16 +119,16 @@ def test_sequence_values_are_a_complete_minlp_point(seq_solved):
     """The NLP point maps to a complete assignment of the MINLP that SCIP accepts; a
     perturbed copy (one CoM control point moved 5 cm) is rejected by SCIP."""
     prob, sol = seq_solved
-    seq = np.where(sol["z"].sum(axis=2) > 0, sol["z"].argmax(axis=2), sq.SWING)
-    nlp = sq.SequenceNLP(prob, seq)
+    seq = np.where(sol["z"].sum(axis=2) > 0, sol["z"].argmax(axis=2), SWING)
+    nlp = pl.SequenceNLP(prob, seq)
     res = nlp.solve_homotopy(time_limit=_TIME_LIMIT)
     assert res["max_violation"] <= _VIOLATION
     vals = nlp.minlp_values(res["x"])
     assert set(vals) == {v.name for v in prob.model.getVars()}
-    assert sq.check_in_scip(prob, vals)
+    assert pl.check_in_scip(prob, vals)
     bad = dict(vals)
     bad[prob.c[1, 2, 0].name] += 0.05
-    assert not sq.check_in_scip(prob, bad)
+    assert not pl.check_in_scip(prob, bad)
     # The least-squares objective is the squared torque-balance residual: ~0 at the
     # feasible point, positive at the walking guess (which ignores (5.3)).
     import casadi as ca
@@ -155,9 +156,9 @@ def test_sequence_strategy_infeasible_scenario_raises():
 def test_footholds_global_proves_min_distance_infeasibility():
     """SCIP's foothold check includes the nonconvex |r_a - r_b| >= d_min that the LP omits."""
     s1 = pl.load_scenario("1")
-    sw = sq.SWING
+    sw = SWING
     seq = np.array([[0, 0], [sw, 0], [1, sw], [1, 1]])
-    ok, r = sq.footholds_global(s1, seq)
+    ok, r = pl.footholds_global(s1, seq)
     assert ok and r is not None
     prm = s1.parameters
     for i in range(1, seq.shape[0]):
@@ -168,8 +169,8 @@ def test_footholds_global_proves_min_distance_infeasibility():
     d = copy.deepcopy(s1.raw)
     d["parameters"]["min_inter_contact_distance"] = 3.0  # wider than any region pair
     far = sc_mod.parse_scenario(d)
-    assert sq.footholds_feasible(far, seq)  # the LP does not see the distance
-    assert sq.footholds_global(far, seq) == (False, None)
+    assert pl.footholds_feasible(far, seq)  # the LP does not see the distance
+    assert pl.footholds_global(far, seq) == (False, None)
 
 
 class _ScriptedNLP:
@@ -179,7 +180,7 @@ class _ScriptedNLP:
         self.objectives, self.final_status, self.calls = list(objectives), final_status, 0
 
     def solve(self, x, time_limit, verbose, objective=None, max_iter=None):
-        assert objective == "torque_residual" and max_iter <= sq.RESIDUAL_SEGMENT_ITER
+        assert objective == "torque_residual" and max_iter <= stages.RESIDUAL_SEGMENT_ITER
         obj = self.objectives[self.calls]
         self.calls += 1
         last = self.calls == len(self.objectives)
@@ -198,12 +199,12 @@ class _ScriptedNLP:
 )
 def test_least_squares_torque_stopping_rule(objectives, calls):
     nlp = _ScriptedNLP(objectives)
-    out = sq.least_squares_torque(nlp, np.zeros(3))
-    n_max = -(-sq.RESIDUAL_MAX_ITER // sq.RESIDUAL_SEGMENT_ITER)
+    out = stages.least_squares_torque(nlp, np.zeros(3))
+    n_max = -(-stages.RESIDUAL_MAX_ITER // stages.RESIDUAL_SEGMENT_ITER)
     expect = calls if calls is not None else n_max
     assert nlp.calls == expect
     assert out["objective"] == objectives[expect - 1]
-    assert out["iterations"] <= sq.RESIDUAL_MAX_ITER
+    assert out["iterations"] <= stages.RESIDUAL_MAX_ITER
 
 
 # -- the parametric NLP (one build per problem) ------------------------------------------
@@ -213,9 +214,9 @@ _SAME_POINT_ATOL = 1e-9  # per-family violation difference at the same physical 
 @pytest.fixture(scope="module")
 def scenario2_parametric():
     s2 = pl.load_scenario("2")
-    prob = minlp.build(s2, "variable")
-    seqs = sq.candidate_sequences(s2, lp_filter=False)  # the search's own (lazy LP) list
-    return prob, sq.ParametricSequenceNLP(prob), seqs
+    prob = pl.build(s2, "variable")
+    seqs = pl.candidate_sequences(s2, lp_filter=False)  # the search's own (lazy LP) list
+    return prob, pl.ParametricSequenceNLP(prob), seqs
 
 
 def _family_violations(names, g, lbg, ubg) -> dict:
@@ -235,11 +236,11 @@ def test_parametric_nlp_matches_per_sequence_nlp(scenario2_parametric, idx, nois
 
     prob, par, seqs = scenario2_parametric
     seq = seqs[idx]
-    old = sq.SequenceNLP(prob, seq)
+    old = pl.SequenceNLP(prob, seq)
     rng = np.random.default_rng(noise)
     x_old = old.initial_guess()
     x_old = np.clip(x_old + scale * rng.standard_normal(x_old.shape), old.lbx, old.ubx)
-    vals = [old._eval(a, x_old) for a in (old.dt, old.c, old.r, old.p, old.f)]
+    vals = [old.evaluate(a, x_old) for a in (old.dt, old.c, old.r, old.p, old.f)]
     new = par.bind(seq, torque_balance=True)
     x_new = new.from_values(*vals)
     assert np.all(x_new >= new.lbx - 1e-12) and np.all(x_new <= new.ubx + 1e-12)
@@ -261,24 +262,24 @@ def test_parametric_nlp_scenario1_point_passes_scip(seq_solved):
     sequence again through a fresh parametric NLP also gives one."""
     prob, sol = seq_solved
     assert sol["solver"]["sequence_search"]["nlp"] == "parametric"
-    seq = np.where(sol["z"].sum(axis=2) > 0, sol["z"].argmax(axis=2), sq.SWING)
-    nlp = sq.ParametricSequenceNLP(prob).bind(seq)
-    kin = nlp.solve(max_iter=sq.KINEMATIC_MAX_ITER, options=sq.KINEMATIC_OPTIONS)
+    seq = np.where(sol["z"].sum(axis=2) > 0, sol["z"].argmax(axis=2), SWING)
+    nlp = pl.ParametricSequenceNLP(prob).bind(seq)
+    kin = nlp.solve(max_iter=stages.KINEMATIC_MAX_ITER, options=stages.KINEMATIC_OPTIONS)
     assert kin["max_violation"] <= 1e-6
     lsq = nlp.least_squares(kin["x"], _TIME_LIMIT)  # one run, stopped by the callback
-    assert lsq["objective"] <= sq.TORQUE_RESIDUAL_MAX
+    assert lsq["objective"] <= stages.TORQUE_RESIDUAL_MAX
     assert lsq["status"] in ("User_Requested_Stop", "Solve_Succeeded")
     nlp.add_torque_balance()
     res = nlp.solve_homotopy(lsq["x"], _TIME_LIMIT, kinematic_stage=False)
     assert res["max_violation"] <= _VIOLATION
-    assert sq.check_in_scip(prob, nlp.minlp_values(res["x"]))
+    assert pl.check_in_scip(prob, nlp.minlp_values(res["x"]))
 
 
 def test_candidate_order_seed_permutes_ties_only(scenario2_parametric):
     prob, _, base = scenario2_parametric
-    got = sq.candidate_sequences(prob.scenario, lp_filter=False, seed=1)
+    got = pl.candidate_sequences(prob.scenario, lp_filter=False, seed=1)
     assert sorted(s.tobytes() for s in got) == sorted(s.tobytes() for s in base)
-    n_swing = [int(np.sum(s == sq.SWING)) for s in got]
+    n_swing = [int(np.sum(s == SWING)) for s in got]
     assert n_swing == sorted(n_swing)  # the priority order is kept
     assert [s.tobytes() for s in got] != [s.tobytes() for s in base]  # ties reordered
 
@@ -288,14 +289,14 @@ def test_candidate_order_seed_permutes_ties_only(scenario2_parametric):
     [
         ([100.0, 50.0, 1e-7], True),  # below the threshold: go on to the full NLP
         ([100.0] * 5, False),  # too short a history to call it a stall
-        ([100.0] + [99.0] * sq.RESIDUAL_WINDOW, True),  # < 5 % over the window: reject
-        ([100.0 * 0.9**k for k in range(sq.RESIDUAL_WINDOW + 1)], False),  # still falling
+        ([100.0] + [99.0] * stages.RESIDUAL_WINDOW, True),  # < 5 % over the window: reject
+        ([100.0 * 0.9**k for k in range(stages.RESIDUAL_WINDOW + 1)], False),  # still falling
     ],
 )
 def test_residual_stall_rule(history, stop):
     assert (
-        sq._residual_stalled(
-            history, sq.TORQUE_RESIDUAL_MAX, sq.RESIDUAL_WINDOW, sq.RESIDUAL_WINDOW_DROP
+        stages.residual_stalled(
+            history, stages.TORQUE_RESIDUAL_MAX, stages.RESIDUAL_WINDOW, stages.RESIDUAL_WINDOW_DROP
         )
         is stop
     )

@@ -1,9 +1,15 @@
-"""Tests for jaxloco.planners: scenario 1 end to end, the verifier, bad scenarios."""
+"""Tests for jaxloco.planners: scenario 1 end to end, the verifier, bad scenarios, the command."""
 
 from __future__ import annotations
 
+import ast
+import contextlib
 import copy
+import io
 import json
+import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,10 +26,16 @@ _TIME_LIMIT = 60.0  # CPU seconds; scenario 1 solves in ~1 s
 
 @pytest.fixture(scope="module")
 def plan_file(tmp_path_factory):
-    """Scenario 1, variable timing, through the CLI (one solve shared by the tests)."""
+    """Scenario 1, variable timing, through the CLI (one solve shared by the tests); its
+    stdout is kept next to the plan (``plan.stdout``)."""
     out = tmp_path_factory.mktemp("plan") / "plan.json"
-    rc = cli.main(["plan", "--scenario", "1", "--time-limit", str(_TIME_LIMIT), "--out", str(out)])
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = cli.main(
+            ["plan", "--scenario", "1", "--time-limit", str(_TIME_LIMIT), "--out", str(out)]
+        )
     assert rc == 0
+    out.with_suffix(".stdout").write_text(buf.getvalue())
     return out
 
 
@@ -151,6 +163,9 @@ def _corrupt(name):
             if other != n:
                 c["region"] = None  # flight phase
 
+    def region_geometry(d):
+        d["regions"][1]["vertices"][2][2] += 0.01  # a vertex off the region's plane
+
     def fixed(d):
         # Move a stance contact that stays in its region over two pieces.
         for i in range(1, len(d["pieces"])):
@@ -179,6 +194,7 @@ def _corrupt(name):
         "crossover": crossover,
         "contact_sequence": sequence,
         "contact_position_fixed": fixed,
+        "region_geometry": region_geometry,
     }[name]
 
 
@@ -206,12 +222,142 @@ def test_verifier_rejects_malformed_plan(plan_doc):
 
 def test_cli_check_mode(plan_file, tmp_path, capsys):
     assert cli.main(["plan", "--check", str(plan_file)]) == 0
+    assert "verified" in capsys.readouterr().out
     bad = json.loads(plan_file.read_text())
     bad["gravity"] = [0, 0, -9.0]
     path = tmp_path / "bad.json"
     path.write_text(json.dumps(bad))
-    assert cli.main(["plan", "--check", str(path)]) == 1
-    assert "dynamics" in capsys.readouterr().out
+    assert cli.main(["plan", "--check", str(path)]) == 3  # as a failed verification after a solve
+    out = capsys.readouterr().out
+    assert "dynamics" in out and "VERIFICATION FAILED" in out
+    assert cli.main(["plan", "--check", str(path), "--json"]) == 3
+    report = json.loads(capsys.readouterr().out)
+    assert report["ok"] is False and report["worst"]["constraint"] == "dynamics"
+    path.write_text("{not json")
+    assert cli.main(["plan", "--check", str(path)]) == 2
+    assert "cannot read" in capsys.readouterr().err
+
+
+def _rotated_normal(normal, angle):
+    """``normal`` turned by ``angle`` about an axis perpendicular to it."""
+    n = np.asarray(normal, float)
+    axis = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    axis /= np.linalg.norm(axis)
+    return (n * math.cos(angle) + np.cross(axis, n) * math.sin(angle)).tolist()
+
+
+@pytest.mark.parametrize(
+    "corrupt",
+    [
+        lambda r: r["vertices"][2].__setitem__(2, r["vertices"][2][2] + 0.01),  # off the plane
+        lambda r: r.__setitem__("normal", _rotated_normal(r["normal"], 0.05)),  # tilted
+        lambda r: r.__setitem__("normal", (-np.asarray(r["normal"])).tolist()),  # reversed
+        lambda r: r.__setitem__("normal", (2 * np.asarray(r["normal"])).tolist()),  # not unit
+        lambda r: r.__setitem__("vertices", r["vertices"][::-1]),  # clockwise about it
+        lambda r: r.__setitem__("vertices", [r["vertices"][i] for i in (0, 2, 1, 3)]),  # crossed
+    ],
+    ids=["off_plane", "tilted_normal", "reversed_normal", "scaled_normal", "clockwise", "crossed"],
+)
+def test_verifier_rejects_inconsistent_region_geometry(plan_doc, tmp_path, capsys, corrupt):
+    """Region data the plan carries must be a planar convex polygon about a unit normal;
+    the region corrupted here (E2) holds stance contacts, but not where the violation is."""
+    assert pl.verify(plan_doc)["constraints"]["region_geometry"]["violation"] < 1e-12
+    bad = copy.deepcopy(plan_doc)
+    corrupt(bad["regions"][1])
+    report = pl.verify(bad)
+    assert not report["ok"] and not report["constraints"]["region_geometry"]["ok"]
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(bad))
+    assert cli.main(["plan", "--check", str(path)]) == 3
+    assert "region_geometry" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "corrupt",
+    [
+        lambda d: d["limits"].__setitem__("max_force", None),
+        lambda d: d["limits"].__setitem__("max_cop_distance", float("inf")),
+        lambda d: d["regions"][0].__setitem__("normal", [0.0, 0.0, 0.0]),
+        lambda d: d["regions"][0].__setitem__("vertices", d["regions"][0]["vertices"][:2]),
+        lambda d: d["regions"][0]["vertices"][0].__setitem__(0, None),
+        lambda d: d["pieces"][0]["contacts"]["l_foot"]["position"].__setitem__(0, float("nan")),
+        lambda d: d["initial"]["contacts"].pop("l_foot"),
+    ],
+)
+def test_verifier_rejects_malformed_fields_with_value_error(plan_doc, corrupt):
+    bad = copy.deepcopy(plan_doc)
+    corrupt(bad)
+    with pytest.raises(ValueError, match="malformed plan"):
+        pl.verify(bad)
+
+
+@pytest.mark.parametrize("value", ["nan", "-1", "0", "inf", "soon"])
+def test_cli_rejects_bad_time_limit(tmp_path, capsys, value):
+    out = tmp_path / "plan.json"
+    with pytest.raises(SystemExit) as e:
+        cli.main(["plan", "--scenario", "1", "--time-limit", value, "--out", str(out)])
+    assert e.value.code == 2
+    assert "--time-limit" in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("value", [float("nan"), -1.0, 0.0, float("inf")])
+def test_plan_rejects_bad_time_limit(value):
+    with pytest.raises(ValueError, match="time_limit"):
+        pl.plan("1", time_limit=value)
+
+
+@pytest.mark.parametrize(
+    "extra", [["--scenario", "1"], ["--out", "x.json"], ["--timing", "fixed"], ["--dx", "1"]]
+)
+def test_cli_check_refuses_solve_options(plan_file, tmp_path, capsys, extra):
+    extra = [str(tmp_path / a) if a.endswith(".json") else a for a in extra]
+    assert cli.main(["plan", "--check", str(plan_file), *extra]) == 2
+    err = capsys.readouterr().err
+    assert "--check" in err and extra[0] in err
+    assert not any(tmp_path.iterdir())
+
+
+def test_cli_stdout_human_summary_or_json(plan_file, tmp_path, capsys):
+    """Human summary on stdout by default, the summary document with --json; the plan file
+    is strict JSON with the mode the umask gives."""
+    out = tmp_path / "sub" / "plan.json"
+    args = ["plan", "--scenario", "1", "--time-limit", str(_TIME_LIMIT), "--out", str(out)]
+    assert cli.main([*args, "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["out"] == str(out) and summary["verified"] is True
+    assert summary["strategy"] == "sequence" and summary["time_to_first_feasible_s"] > 0
+    stdout_of_fixture_run = plan_file.with_suffix(".stdout").read_text()
+    assert "plan written to" in stdout_of_fixture_run and "verified" in stdout_of_fixture_run
+    with pytest.raises(json.JSONDecodeError):
+        json.loads(stdout_of_fixture_run)
+    mask = os.umask(0)
+    os.umask(mask)
+    for path in (out, plan_file):
+        assert path.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+def _strict(text: str):
+    def refuse(token):
+        raise ValueError(f"non-strict JSON token {token}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_plan_files_are_strict_json(plan_doc, tmp_path):
+    """Non-finite numbers (a rejected sequence's violation, say) are written as null, and the
+    strict file reads back and verifies."""
+    doc = copy.deepcopy(plan_doc)
+    doc["solver"]["sequence_search"]["rounds"].insert(
+        0, {"sequence": [[0, 0]], "max_violation": float("inf"), "torque_residual": math.nan}
+    )
+    path = tmp_path / "plan.json"
+    pl.save_plan(doc, path)
+    back = _strict(path.read_text())
+    assert back["solver"]["sequence_search"]["rounds"][0]["max_violation"] is None
+    assert back["solver"]["sequence_search"]["rounds"][0]["torque_residual"] is None
+    assert pl.load_plan(path) == back
+    assert pl.verify(back)["ok"]
 
 
 def _scenario_doc():
@@ -344,3 +490,67 @@ def test_cli_fails_loudly_when_verification_fails(tmp_path, capsys, monkeypatch)
     assert rc == 3
     assert "VERIFICATION FAILED" in capsys.readouterr().err
     assert not out.exists()
+
+
+# -- package structure -----------------------------------------------------------------
+_PLANNERS = Path(pl.__file__).parent
+_MAX_MODULE_LINES = 600
+# JAX-side layers the host-side planner must not depend on (DESIGN.md: dependency rule)
+_FORBIDDEN = ("jaxloco.control", "jaxloco.sim", "jaxloco.rollout", "jaxloco.envs",
+              "jaxloco.robot", "jaxloco.qp", "jaxloco.sweeps")  # fmt: skip
+
+
+def _planner_imports():
+    """``{module: [(imported module, at module level?)]}`` for every module of the package."""
+    out = {}
+    for path in sorted(_PLANNERS.rglob("*.py")):
+        rel = path.relative_to(_PLANNERS).with_suffix("")
+        parts = [p for p in rel.parts if p != "__init__"]
+        name = ".".join(["jaxloco.planners", *parts])
+        package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+        tree = ast.parse(path.read_text())
+        top = {id(n) for n in tree.body}
+        found = []
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    base = ".".join(anchor + ([base] if base else []))
+                targets = [base] + [f"{base}.{a.name}" for a in node.names]
+            else:
+                continue
+            found += [(t, id(node) in top) for t in targets]
+        out[name] = found
+    return out
+
+
+def test_planner_package_has_no_import_cycles_and_no_function_level_imports():
+    imports = _planner_imports()
+    graph = {m: {t for t, _ in found if t in imports and t != m} for m, found in imports.items()}
+    for m, found in imports.items():
+        inner = [t for t, top in found if not top and t.startswith("jaxloco.planners")]
+        assert not inner, f"{m} imports {inner} inside a function"
+        bad = [t for t, _ in found if t.startswith(_FORBIDDEN)]
+        assert not bad, f"{m} imports JAX-side {bad}"
+    state: dict = {}
+
+    def visit(m, stack):
+        state[m] = "open"
+        for t in graph[m]:
+            if state.get(t) == "open":
+                raise AssertionError(f"import cycle: {' -> '.join([*stack, m, t])}")
+            if t not in state:
+                visit(t, [*stack, m])
+        state[m] = "done"
+
+    for m in graph:
+        if m not in state:
+            visit(m, [])
+
+
+def test_planner_modules_are_small():
+    sizes = {p.name: len(p.read_text().splitlines()) for p in _PLANNERS.rglob("*.py")}
+    assert max(sizes.values()) <= _MAX_MODULE_LINES, sizes

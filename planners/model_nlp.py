@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import time
 
+import casadi as ca
 import numpy as np
+
+from .problem import Problem, solution_from_values
 
 _INF = 1e19
 
@@ -19,8 +22,6 @@ class CasadiNLP:
     """``min 0 s.t. lbg <= g(x) <= ubg, lbx <= x <= ubx`` built from a pyscipopt model."""
 
     def __init__(self, model, complementarity: bool = True):
-        import casadi as ca
-
         vars_ = model.getVars()
         self.names = [v.name for v in vars_]
         self.index = {n: i for i, n in enumerate(self.names)}
@@ -76,8 +77,6 @@ class CasadiNLP:
         verbose: bool = False,
     ) -> dict:
         """Run Ipopt; return ``{"values": {name: value}, "success", "status", "time_s"}``."""
-        import casadi as ca
-
         lbx, ubx = self.lbx.copy(), self.ubx.copy()
         for name, val in (fixed or {}).items():
             lbx[self.index[name]] = ubx[self.index[name]] = val
@@ -117,23 +116,21 @@ class CasadiNLP:
         }
 
 
-def solve_ipopt_baseline(problem, time_limit: float | None = None, verbose: bool = False) -> dict:
+def solve_ipopt_baseline(
+    problem: Problem, time_limit: float | None = None, verbose: bool = False
+) -> dict:
     """Ipopt on the complementarity reformulation ``z (1 - z) = 0`` (Table 5.3 baseline).
 
     Returns:
         A solution dict for :func:`jaxloco.planners.make_plan` (binaries rounded); its
         ``solver`` entry says whether Ipopt converged and the largest constraint violation.
     """
-    import casadi
-
-    from .minlp import solution_from_values
-
     t0 = time.process_time()
     nlp = CasadiNLP(problem.model, complementarity=True)
     res = nlp.solve(time_limit=time_limit, verbose=verbose)
     info = {
         "name": "Ipopt (CasADi, complementarity reformulation)",
-        "version": f"casadi {casadi.__version__}",
+        "version": f"casadi {ca.__version__}",
         "status": res["status"],
         "success": res["success"],
         "time_s": res["time_s"],
@@ -145,3 +142,6 @@ def solve_ipopt_baseline(problem, time_limit: float | None = None, verbose: bool
         "settings": {"linear_solver": "mumps", "tol": 1e-8, "max_cpu_time": time_limit},
     }
     return solution_from_values(problem, res["values"], info)
+
+
+__all__ = ["CasadiNLP", "solve_ipopt_baseline"]

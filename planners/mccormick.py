@@ -22,6 +22,11 @@ import logging
 import time
 
 import numpy as np
+import pyscipopt as scip
+
+from .model_nlp import CasadiNLP
+from .problem import PlanningError, Problem, build
+from .scip import first_solution_heuristic
 
 log = logging.getLogger("jaxloco.planners")
 SCIP_QUICK_S = 3.0  # CPU s of SCIP on a fixed contact sequence before trying Ipopt
@@ -39,14 +44,12 @@ def _is_convex_quadratic(bilinear, quad, lhs, rhs) -> bool:
     return len(neg) == 0 or (len(neg) == 1 and neg[0][0].getLbOriginal() >= 0)
 
 
-def mccormick_relaxation(problem):
+def mccormick_relaxation(problem: Problem):
     """Build a pyscipopt model relaxing ``problem.model`` (see the module docstring).
 
     Returns:
         ``(model, z)`` where ``z`` is the (P, J, K) array of relaxation binaries.
     """
-    import pyscipopt as scip
-
     src = problem.model
     m = scip.Model("mccormick")
     vmap = {}
@@ -110,7 +113,11 @@ def mccormick_relaxation(problem):
 
 
 def solve_mccormick(
-    problem, configure, time_limit: float | None, max_rounds: int = 20, verbose: bool = False
+    problem: Problem,
+    configure,
+    time_limit: float | None,
+    max_rounds: int = 20,
+    verbose: bool = False,
 ):
     """Run the warm-start loop; return ``(values, info)`` for a feasible point of the MINLP.
 
@@ -119,7 +126,7 @@ def solve_mccormick(
     by SCIP; if that is infeasible too, cut ``z`` off.
 
     Args:
-        problem: a built :class:`minlp.Problem`.
+        problem: a built :class:`~jaxloco.planners.problem.Problem`.
         configure: ``configure(model, time_limit) -> settings`` applying the SCIP profile.
         time_limit: CPU seconds for the whole loop.
 
@@ -131,9 +138,6 @@ def solve_mccormick(
     Raises:
         PlanningError: nothing found within the limit or the relaxation became infeasible.
     """
-    from .minlp import PlanningError, _first_solution_heuristic
-    from .nlp import CasadiNLP
-
     t_start = time.process_time()
 
     def left():
@@ -144,8 +148,6 @@ def solve_mccormick(
     if problem.timing == "variable":
         # Relax at nominal durations: the dynamics and C1 conditions are then exact (linear)
         # in the relaxation, which keeps it from proposing sequences that cannot be timed.
-        from .minlp import build
-
         prm = problem.scenario.parameters
         nominal = float(np.sqrt(prm["min_dt"] * prm["max_dt"]))
         n_p = problem.scenario.num_pieces
@@ -218,7 +220,7 @@ def solve_mccormick(
             best = sub.getBestSol()
             values = {v.name: sub.getSolVal(best, v) for v in sub.getVars()}
             rnd["found_by"] = "scip"
-            heur = _first_solution_heuristic(sub)
+            heur = first_solution_heuristic(sub)
             info = {"rounds": rounds, "settings": settings, "heuristic": f"mccormick+scip:{heur}"}
             return values, info | {"time_s": time.process_time() - t_start}
         if left() is not None and left() <= 0.1:
@@ -233,3 +235,6 @@ def solve_mccormick(
         relax.addCons(sum(1 - v for v in ones) + sum(zeros) >= 1)
         configure(relax, left())
     raise PlanningError(f"McCormick warm start: no feasible plan in {len(rounds)} rounds: {rounds}")
+
+
+__all__ = ["mccormick_relaxation", "solve_mccormick"]

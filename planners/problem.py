@@ -12,44 +12,25 @@ Two formulations share that model:
 * ``"thesis"``: as in the thesis, a single big-M ``M_r`` for the region constraints.
 * ``"tight"`` (default): the same feasible set, with per-region, per-coordinate big-M
   values computed from the variable bounds (the smallest valid ones), CoM bounds
-  tightened by the kinematic limits they imply, and world-force bounds implied by the
-  friction cones. It only removes slack from the relaxation; no constraint is weakened.
+  tightened by the kinematic limits they imply, world-force bounds implied by the
+  friction cones, and contact-indicator cuts implied by the step length. It only removes
+  slack from the relaxation; no constraint is weakened.
 """
 
 from __future__ import annotations
 
-import os
-import re
-import tempfile
 import time
 from dataclasses import dataclass
 
 import numpy as np
+import pyscipopt as scip
 
 from jaxloco import bezier
 
-from .scenario import Scenario
+from .regions import STEP_MARGIN, bounds_box, step_graph
+from .scenario import Region, Scenario
 
 C_DEGREE, F_DEGREE, P_DEGREE = 3, 1, 3
-
-PROFILES: dict[str, dict] = {
-    # Thesis 5.6: feasibility emphasis, aggressive presolve and heuristics, RENS off.
-    "thesis": {
-        "emphasis": "feasibility",
-        "presolve": "aggressive",
-        "heuristics": "aggressive",
-        "params": {"heuristics/rens/freq": -1},
-    },
-    # Separation off (less root LP work); tried here, not faster on scenarios 1 and 2.
-    "fast": {
-        "emphasis": "feasibility",
-        "presolve": "aggressive",
-        "heuristics": "aggressive",
-        "separating": "off",
-        "params": {"heuristics/rens/freq": -1},
-    },
-    "default": {"emphasis": None, "presolve": "default", "heuristics": "default", "params": {}},
-}
 
 
 class PlanningError(ValueError):
@@ -72,11 +53,6 @@ class Problem:
     p: np.ndarray  # (P, J, 4, 3)
     r: np.ndarray  # (P, J, 3)
     build_time_s: float = 0.0
-
-
-def _bounds_box(scenario: Scenario):
-    verts = np.concatenate([r.vertices_world for r in scenario.regions])
-    return verts.min(axis=0), verts.max(axis=0)
 
 
 def _vars(model, name: str, shape, lb, ub, vtype: str = "C") -> np.ndarray:
@@ -112,8 +88,6 @@ def build(
     Returns:
         The :class:`Problem`.
     """
-    import pyscipopt as scip
-
     if timing not in ("variable", "fixed"):
         raise ValueError(f"timing must be 'variable' or 'fixed', got {timing!r}")
     if formulation not in ("tight", "thesis"):
@@ -154,7 +128,7 @@ def build(
             m.addCons(dtsq[i] == dt[i] * dt[i], name=f"dtsq[{i}]")
 
     # Bounds (5.4.8).
-    r_min, r_max = _bounds_box(scenario)
+    r_min, r_max = bounds_box(scenario)
     p_min, p_max = r_min - d_p, r_max + d_p
     c_min = p_min - np.array([prm["com_margin_xy"], prm["com_margin_xy"], -prm["com_margin_z_min"]])
     c_max = p_max + np.array([prm["com_margin_xy"], prm["com_margin_xy"], prm["com_margin_z_max"]])
@@ -340,42 +314,6 @@ def build(
     )
 
 
-def region_inf_distances(scenario: Scenario) -> np.ndarray:
-    """``D[k1, k2]``: least infinity-norm distance between the world polygons P_k1 and P_k2.
-
-    A small LP per pair: min t s.t. |T_k1(u1) - T_k2(u2)| <= t, A_k u_k <= b_k.
-    """
-    from scipy.optimize import linprog
-
-    regs = scenario.regions
-    n_e = len(regs)
-    out = np.zeros((n_e, n_e))
-    for k1 in range(n_e):
-        for k2 in range(k1 + 1, n_e):
-            r1, r2 = regs[k1], regs[k2]
-            # x = (u1 (2), u2 (2), t)
-            diff = np.hstack([r1.rotation[:, :2], -r2.rotation[:, :2]])  # (3, 4)
-            off = r1.translation - r2.translation
-            a_ub = np.vstack(
-                [
-                    np.hstack([diff, -np.ones((3, 1))]),
-                    np.hstack([-diff, -np.ones((3, 1))]),
-                    np.hstack([r1.A, np.zeros((len(r1.b), 3))]),
-                    np.hstack([np.zeros((len(r2.b), 2)), r2.A, np.zeros((len(r2.b), 1))]),
-                ]
-            )
-            b_ub = np.concatenate([-off, off, r1.b, r2.b])
-            res = linprog(
-                np.r_[0, 0, 0, 0, 1.0],
-                A_ub=a_ub,
-                b_ub=b_ub,
-                bounds=[(None, None)] * 5,
-                method="highs",
-            )
-            out[k1, k2] = out[k2, k1] = res.fun if res.status == 0 else 0.0
-    return out
-
-
 def _add_implied_cuts(m, scenario: Scenario, z: np.ndarray) -> None:
     """Add constraints on the contact indicators implied by the model (none is weakened).
 
@@ -389,22 +327,7 @@ def _add_implied_cuts(m, scenario: Scenario, z: np.ndarray) -> None:
     """
     prm = scenario.parameters
     n_p, n_c, n_e = z.shape
-    dist = region_inf_distances(scenario)
-    margin = 1e-6
-    step_ok = dist <= prm["delta_r_max"] + margin
-    hops = np.full((n_e, n_e), np.inf)
-    for k in range(n_e):
-        hops[k, k] = 0
-        frontier, seen = [k], {k}
-        while frontier:
-            nxt = []
-            for a in frontier:
-                for b in range(n_e):
-                    if step_ok[a, b] and b not in seen:
-                        seen.add(b)
-                        hops[k, b] = hops[k, a] + 1
-                        nxt.append(b)
-            frontier = nxt
+    dist, step_ok, hops = step_graph(scenario)
     for j, ct in enumerate(scenario.contacts):
         kf = scenario.final_regions[j]
         for i in range(n_p):
@@ -420,7 +343,7 @@ def _add_implied_cuts(m, scenario: Scenario, z: np.ndarray) -> None:
                         m.addCons(
                             z[i, j, k1] + z[i + 2, j, k2] <= 1, name=f"step[{i},{j},{k1},{k2}]"
                         )
-    far = dist > 2 * prm["max_com_to_contact_distance"] + margin
+    far = dist > 2 * prm["max_com_to_contact_distance"] + STEP_MARGIN
     for i in range(n_p):
         for j1 in range(n_c):
             for j2 in range(j1 + 1, n_c):
@@ -430,7 +353,7 @@ def _add_implied_cuts(m, scenario: Scenario, z: np.ndarray) -> None:
                             m.addCons(z[i, j1, k1] + z[i, j2, k2] <= 1, name=f"pair[{i},{k1},{k2}]")
 
 
-def _min_world_z(region, f_max: float) -> float:
+def _min_world_z(region: Region, f_max: float) -> float:
     """Lower bound of the world z-component of a force in ``region``'s friction cone."""
     n = region.normal
     tang = np.linalg.norm(n[:2])
@@ -438,180 +361,18 @@ def _min_world_z(region, f_max: float) -> float:
     return min(0.0, f_max * (n[2] - region.mu * tang))
 
 
-def configure(
-    model,
-    profile: str = "thesis",
-    time_limit: float | None = None,
-    seed: int | None = None,
-    verbose: bool = False,
-) -> dict:
-    """Apply a SCIP settings profile (thesis 5.6 or a faster one); return what was set."""
-    from pyscipopt import SCIP_PARAMEMPHASIS, SCIP_PARAMSETTING
-
-    if profile not in PROFILES:
-        raise ValueError(f"unknown SCIP profile {profile!r}; choose from {sorted(PROFILES)}")
-    prof = PROFILES[profile]
-    settings = {"profile": profile}
-    if not verbose:
-        model.hideOutput()
-    # CPU clock: solver-reported times stay meaningful on a shared, loaded machine.
-    model.setParam("timing/clocktype", 1)
-    if prof["emphasis"] == "feasibility":
-        model.setEmphasis(SCIP_PARAMEMPHASIS.FEASIBILITY)
-        settings["emphasis"] = "feasibility"
-    setting = {
-        "aggressive": SCIP_PARAMSETTING.AGGRESSIVE,
-        "fast": SCIP_PARAMSETTING.FAST,
-        "off": SCIP_PARAMSETTING.OFF,
-        "default": SCIP_PARAMSETTING.DEFAULT,
-    }
-    model.setPresolve(setting[prof["presolve"]])
-    model.setHeuristics(setting[prof["heuristics"]])
-    settings["presolve"], settings["heuristics"] = prof["presolve"], prof["heuristics"]
-    if prof.get("separating"):
-        model.setSeparating(setting[prof["separating"]])
-        settings["separating"] = prof["separating"]
-    for key, val in prof["params"].items():
-        model.setParam(key, val)
-        settings[key] = val
-    if time_limit is not None:
-        model.setParam("limits/time", float(time_limit))
-        settings["limits/time"] = float(time_limit)
-    if seed is not None:
-        model.setParam("randomization/permutationseed", int(seed))
-        model.setParam("randomization/permuteconss", True)
-        model.setParam("randomization/permutevars", True)
-        settings["randomization/permutationseed"] = int(seed)
-    return settings
-
-
-def _statistics_text(model) -> str:
-    fd, path = tempfile.mkstemp(suffix=".stats")
-    os.close(fd)
-    try:
-        model.writeStatistics(path)
-        with open(path) as fh:
-            return fh.read()
-    finally:
-        os.unlink(path)
-
-
-def _first_solution_heuristic(model) -> str | None:
-    """Name of the heuristic that found SCIP's first solution ("First Solution ... found by")."""
-    text = _statistics_text(model)
-    match = re.search(r"First Solution\s*:.*found by <([^>]+)>", text)
-    if match:
-        return match.group(1)
-    match = re.search(r"First Solution\s*:.*\((.*)\)", text)
-    return match.group(1) if match else None
-
-
-def heuristics_that_found(model) -> list[str]:
-    """Primal heuristics with a nonzero "Found" count in SCIP's statistics table.
-
-    SCIP credits sub-heuristics here (e.g. subnlp, called by bound or feaspump), while
-    "First Solution" names the calling heuristic.
-    """
-    text = _statistics_text(model)
-    out = []
-    block = text.split("Primal Heuristics", 1)[-1].split("LNS (Scheduler)", 1)[0]
-    for line in block.splitlines()[1:]:
-        parts = line.split(":")
-        if len(parts) != 2:
-            continue
-        cols = parts[1].split()
-        if len(cols) >= 4 and cols[3].isdigit() and int(cols[3]) > 0:
-            out.append(parts[0].strip())
-    return out
-
-
-def solve_problem(
-    problem: Problem,
-    profile: str = "thesis",
-    time_limit: float | None = None,
-    seed: int | None = None,
-    verbose: bool = False,
-    strategy: str = "direct",
-) -> dict:
-    """Solve a built problem; return the solution values and solver information.
+def solution_from_values(problem: Problem, values: dict, info: dict) -> dict:
+    """Solution arrays of a point of the MINLP, the input of :func:`make_plan`.
 
     Args:
-        strategy: ``"direct"`` (SCIP on the MINLP, as in the thesis), ``"mccormick"``
-            (McCormick-relaxation warm start, :mod:`jaxloco.planners.warmstart`) or
-            ``"sequence"`` (contact-sequence enumeration + Ipopt on the fixed-sequence NLP,
-            the point checked by SCIP on the original MINLP, :mod:`jaxloco.planners.sequence`).
+        problem: the built :class:`Problem`.
+        values: every variable's value by name (fixed-timing durations are data).
+        info: the solver entry of the plan (``name``, ``status``, ``time_s``, ...).
 
-    Raises:
-        PlanningError: if SCIP proves infeasibility or stops without a feasible point.
+    Returns:
+        ``{"dt" (P,), "z" (P, J, K) int, "c" (P, 4, 3), "f" (P, J, 2, 3), "p" (P, J, 4, 3),
+        "r" (P, J, 3), "solver": info}``.
     """
-    m = problem.model
-    t0 = time.perf_counter()
-    extra = {}
-    if strategy == "direct":
-        settings = configure(m, profile, time_limit, seed, verbose)
-        m.optimize()
-        if m.getNSols() == 0:
-            raise PlanningError(
-                f"no feasible plan for scenario {problem.scenario.name!r} "
-                f"(SCIP status: {m.getStatus()}, {time.perf_counter() - t0:.1f} s)"
-            )
-        first = min(m.getSols(), key=m.getSolTime)
-        time_first = float(m.getSolTime(first))
-        heuristic = _first_solution_heuristic(m)
-        extra = {"heuristics_found": heuristics_that_found(m)}
-    elif strategy == "mccormick":
-        from .warmstart import solve_mccormick
-
-        def conf(model, limit):
-            return configure(model, profile, limit, seed, verbose)
-
-        try:
-            values, extra = solve_mccormick(problem, conf, time_limit, verbose=verbose)
-        except PlanningError as e:
-            raise PlanningError(
-                f"no feasible plan for scenario {problem.scenario.name!r}: {e}"
-            ) from None
-        settings = extra["settings"]
-        time_first = extra["time_s"]
-        heuristic = extra["heuristic"]
-        extra = {"warm_start": {"rounds": extra["rounds"]}}
-    elif strategy == "sequence":
-        from .sequence import solve_sequences
-
-        try:
-            values, extra = solve_sequences(problem, time_limit, verbose=verbose, seed=seed)
-        except PlanningError as e:
-            raise PlanningError(
-                f"no feasible plan for scenario {problem.scenario.name!r}: {e}"
-            ) from None
-        settings = {"ipopt": extra.pop("ipopt_options"), "sequence_order_seed": seed}
-        time_first = extra.pop("time_s")
-        heuristic = extra.pop("heuristic")
-        extra = {"sequence_search": extra}
-    else:
-        raise ValueError(f"strategy must be 'direct', 'mccormick' or 'sequence', got {strategy!r}")
-    wall = time.perf_counter() - t0
-    if strategy == "direct":
-        sol = m.getBestSol()
-        values = {v.name: m.getSolVal(sol, v) for v in m.getVars()}
-    info = {
-        "name": "SCIP" if strategy != "sequence" else "Ipopt (jaxloco sequence search, CasADi)",
-        "version": str(m.version()),
-        "status": m.getStatus() if strategy == "direct" else "feasible",
-        "checked_by": "SCIP checkSol (original problem)" if strategy == "sequence" else None,
-        "time_s": time_first,
-        "clock": "cpu",
-        "wall_time_s": wall,
-        "build_time_s": problem.build_time_s,
-        "first_feasible_heuristic": heuristic,
-        "settings": settings
-        | {"formulation": problem.formulation, "timing": problem.timing, "strategy": strategy},
-    } | extra
-    return solution_from_values(problem, values, info)
-
-
-def solution_from_values(problem: Problem, values: dict, info: dict) -> dict:
-    """Solution arrays (dt, z, c, f, p, r) from a variable-name -> value map."""
 
     def val(x):
         if isinstance(x, float | int):
@@ -628,3 +389,14 @@ def solution_from_values(problem: Problem, values: dict, info: dict) -> dict:
         "r": vec(problem.r),
         "solver": info,
     }
+
+
+__all__ = [
+    "C_DEGREE",
+    "F_DEGREE",
+    "P_DEGREE",
+    "PlanningError",
+    "Problem",
+    "build",
+    "solution_from_values",
+]

@@ -1,0 +1,229 @@
+"""``jaxloco plan``: solve a scenario into a verified plan file, or verify a plan file (ch. 5).
+
+Exit status: 0 a plan was written and verified (or, with ``--check``, the plan passes);
+1 no feasible plan was found (infeasible, or the time limit was hit); 2 bad input (a bad
+option, a malformed or unreadable scenario or plan file); 3 the plan fails verification.
+Unless the status is 0, no plan file is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from jaxloco.commands._common import (
+    add_json_flag,
+    bounded_int,
+    emit,
+    finite_float,
+    positive_float,
+)
+from jaxloco.planners import (
+    PROFILES,
+    STRATEGIES,
+    PlanningError,
+    VerificationError,
+    format_report,
+    load_plan,
+    plan,
+    save_plan,
+    verify,
+)
+
+# Options that only mean something when solving: refused next to --check.
+_SOLVE_OPTIONS = (
+    "scenario",
+    "out",
+    "timing",
+    "dx",
+    "time_limit",
+    "profile",
+    "formulation",
+    "strategy",
+    "seed",
+    "durations",
+    "durations_from",
+)
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``jaxloco plan`` to ``parser``."""
+    parser.add_argument(
+        "--scenario", help="built-in scenario 1 or 2, or a jaxloco.scenario/1 JSON file"
+    )
+    parser.add_argument("--out", help="plan JSON file to write (jaxloco.plan/1)")
+    parser.add_argument(
+        "--timing",
+        choices=["variable", "fixed"],
+        default="variable",
+        help="variable or fixed piece durations (Table 5.3)",
+    )
+    parser.add_argument(
+        "--dx",
+        type=finite_float(),
+        default=0.0,
+        metavar="MM",
+        help="displace the scenario's final region along x (mm), Table 5.4",
+    )
+    parser.add_argument(
+        "--time-limit",
+        type=positive_float(),
+        default=None,
+        metavar="S",
+        help="solver time limit in CPU seconds, > 0 (none: no limit)",
+    )
+    parser.add_argument(
+        "--profile",
+        choices=sorted(PROFILES),
+        default="thesis",
+        help="SCIP settings profile (thesis: 5.6)",
+    )
+    parser.add_argument(
+        "--formulation",
+        choices=["tight", "thesis"],
+        default="tight",
+        help="big-M and bounds of the MINLP (thesis: one big-M; tight: smallest valid ones)",
+    )
+    parser.add_argument(
+        "--strategy",
+        choices=list(STRATEGIES),
+        default="sequence",
+        help="contact-sequence search (Ipopt on fixed sequences, each point checked by SCIP), "
+        "SCIP on the MINLP (direct, the thesis's method) or the McCormick warm start",
+    )
+    parser.add_argument(
+        "--seed",
+        type=bounded_int(0, 2**31 - 1),
+        default=None,
+        help="SCIP permutation seed; with --strategy sequence, the tie order of sequences",
+    )
+    parser.add_argument(
+        "--durations",
+        default=None,
+        metavar="DT,DT,...",
+        help="comma-separated piece durations (s) for --timing fixed",
+    )
+    parser.add_argument(
+        "--durations-from",
+        default=None,
+        metavar="PLAN",
+        help="take the --timing fixed durations from an earlier plan file",
+    )
+    parser.add_argument(
+        "--check",
+        default=None,
+        metavar="PLAN",
+        help="only verify an existing plan file and report (no solve options allowed)",
+    )
+    parser.add_argument("--verbose", action="store_true", help="show the solvers' logs")
+    add_json_flag(parser)
+    parser.set_defaults(
+        func=run, _solve_defaults={d: parser.get_default(d) for d in _SOLVE_OPTIONS}
+    )
+
+
+def _parse_durations(text: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--durations must be comma-separated numbers: {text!r}") from None
+    if not all(0 < v < float("inf") for v in values):
+        raise ValueError(f"--durations must be finite and > 0: {text!r}")
+    return values
+
+
+def _check(args: argparse.Namespace) -> int:
+    given = [d for d, default in args._solve_defaults.items() if getattr(args, d) != default]
+    if given:
+        flags = ", ".join("--" + d.replace("_", "-") for d in given)
+        raise ValueError(f"--check verifies an existing plan; it takes no {flags}")
+    report = verify(load_plan(args.check))
+    w = report["worst"]
+    human = (
+        format_report(report)
+        + "\n"
+        + (
+            f"{args.check}: verified"
+            if report["ok"]
+            else f"{args.check}: VERIFICATION FAILED: {w['constraint']} violated by "
+            f"{w['violation']:.3e} (tolerance {w['tolerance']:.1e})"
+        )
+    )
+    emit(args, {"plan": args.check} | report, human)
+    return 0 if report["ok"] else 3
+
+
+def _summary(args: argparse.Namespace, doc: dict) -> tuple[dict, str]:
+    s = doc["solver"]
+    durations = [p["duration"] for p in doc["pieces"]]
+    w = doc["verification"]["worst"]
+    summary = {
+        "out": str(args.out),
+        "scenario": doc["scenario"]["name"],
+        "timing": s["settings"]["timing"],
+        "strategy": s["settings"]["strategy"],
+        "status": s["status"],
+        "time_to_first_feasible_s": s["time_s"],
+        "wall_time_s": s["wall_time_s"],
+        "first_feasible_heuristic": s["first_feasible_heuristic"],
+        "durations": durations,
+        "verified": doc["verification"]["ok"],
+        "worst": w,
+    }
+    human = (
+        f"plan written to {args.out}: {summary['scenario']}, {summary['timing']} timing, "
+        f"strategy {summary['strategy']}\n"
+        f"first feasible point after {s['time_s']:.2f} CPU s "
+        f"({s['first_feasible_heuristic']}); solve {s['wall_time_s']:.2f} s wall; "
+        f"{len(durations)} pieces, T = {sum(durations):.2f} s\n"
+        f"verified: worst constraint {w['constraint']} at {w['violation']:.1e} "
+        f"(tolerance {w['tolerance']:.1e})"
+    )
+    return summary, human
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``jaxloco plan``; returns the exit status (see the module docstring)."""
+    if args.check:
+        return _check(args)
+    if not args.scenario or not args.out:
+        raise ValueError("--scenario and --out are required (or --check PLAN)")
+    out = Path(args.out)
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a directory; give a file name")
+    durations = None
+    if args.durations_from:
+        durations = [p["duration"] for p in load_plan(args.durations_from).get("pieces", [])]
+        if not durations:
+            raise ValueError(f"--durations-from {args.durations_from}: the plan has no pieces")
+    if args.durations:
+        durations = _parse_durations(args.durations)
+    if durations is not None and args.timing != "fixed":
+        raise ValueError("--durations/--durations-from need --timing fixed")
+    try:
+        doc = plan(
+            args.scenario,
+            args.timing,
+            durations=durations,
+            dx_mm=args.dx,
+            profile=args.profile,
+            formulation=args.formulation,
+            time_limit=args.time_limit,
+            seed=args.seed,
+            verbose=args.verbose,
+            strategy=args.strategy,
+        )
+    except PlanningError as e:
+        print(f"jaxloco plan: {e}; no plan written", file=sys.stderr)
+        return 1
+    except VerificationError as e:
+        print(format_report(e.report), file=sys.stderr)
+        print(
+            f"jaxloco plan: VERIFICATION FAILED: {e}; no plan written",
+            file=sys.stderr,
+        )
+        return 3
+    save_plan(doc, out)
+    emit(args, *_summary(args, doc))
+    return 0
