@@ -31,14 +31,20 @@ _LAZY = (
 )
 
 
+# Result-file helpers of the benchmarks and experiments (jaxloco._runinfo; they import jax).
+_RUNINFO = ("device_slug", "results_path", "run_info")
+
+
 def __getattr__(name):
     if name in _LAZY:
         return importlib.import_module(f"jaxloco.{name}")
+    if name in _RUNINFO:
+        return getattr(importlib.import_module("jaxloco._runinfo"), name)
     raise AttributeError(f"module 'jaxloco' has no attribute {name!r}")
 
 
 def __dir__():
-    return sorted(list(globals()) + list(_LAZY))
+    return sorted(list(globals()) + list(_LAZY) + list(_RUNINFO))
 
 
-__all__ = list(_LAZY)
+__all__ = list(_LAZY) + list(_RUNINFO)
