@@ -1,13 +1,17 @@
 """Thesis Fig. 5-7: CoM trajectory and footholds of a plan, drawn from the plan file.
 
-    .venv/bin/python experiments/minlp_fig_5_7.py --plan PLAN.json \
-        --out experiments/results/minlp_fig_5_7.png
+Writes experiments/results/minlp_fig_5_7/<scenario>.png (``scenario2.png`` for a plan of
+``scenario_2``) unless ``--out`` is given.
+
+    .venv/bin/python experiments/minlp_fig_5_7.py \
+        --plan experiments/results/minlp_plans/scenario2_variable_sequence.json
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import matplotlib
 
@@ -17,6 +21,7 @@ import numpy as np  # noqa: E402
 from jaxloco.planners import load_plan, verify  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
+import jaxloco  # noqa: E402
 from jaxloco import bezier  # noqa: E402
 
 
@@ -70,9 +75,13 @@ def plot(plan: dict, out: str, title: str | None = None) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plan", required=True)
-    ap.add_argument("--out", default="experiments/results/minlp_fig_5_7.png")
+    ap.add_argument("--out", default=None, help="PNG to write (default: by the plan's scenario)")
     args = ap.parse_args(argv)
     plan = load_plan(args.plan)
+    if args.out is None:
+        name = str(plan.get("scenario", {}).get("name", "plan")).replace("_", "")
+        args.out = jaxloco.results_path("minlp_fig_5_7", name).with_suffix(".png")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     report = verify(plan)
     if not report["ok"]:
         print(f"warning: plan fails verification: {report['worst']}", file=sys.stderr)

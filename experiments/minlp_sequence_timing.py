@@ -1,18 +1,18 @@
-"""Time to first feasible point of the sequence strategy: parametric NLP vs one NLP per sequence.
+"""Time to the first feasible point of the sequence strategy under three NLP settings.
 
 Alternates, in one process so that all see the same machine load, three settings of
-:func:`jaxloco.planners.sequence.solve_sequences`:
+:func:`jaxloco.planners.solve_sequences`:
 
-- ``parametric``: the default (one NLP per problem, infeasibility mode in the kinematic
-  stage, least squares stopped from Ipopt's iteration callback);
+- ``parametric``: the default (one NLP per problem, Ipopt's infeasibility mode in the
+  kinematic stage, least squares stopped from Ipopt's iteration callback);
 - ``per-sequence``: one NLP built per sequence (``parametric=False``, segmented least
   squares), with the same Ipopt options;
-- ``session2``: ``per-sequence`` with the kinematic stage's Ipopt options of session 2
-  (no ``expect_infeasible_problem``), i.e. the code before session 3.
+- ``per-sequence-feasible-mode``: ``per-sequence`` without Ipopt's infeasibility mode in
+  the kinematic stage (``kinematic_options={}``).
 
 Reports CPU seconds (the search's own clock, model build excluded) per run and the ratios.
 Every plan is checked by SCIP on the original MINLP and then by ``verify``. Writes
-experiments/results/minlp_sequence_timing.{json,md}.
+experiments/results/minlp_sequence_timing/cpu.{json,md}.
 
     .venv/bin/python experiments/minlp_sequence_timing.py --repeats 3
 """
@@ -24,33 +24,25 @@ import os
 import statistics
 import sys
 import time
-from pathlib import Path
 
-from jaxloco.planners import minlp, sequence
-from jaxloco.planners.document import make_plan, verify
-
+import jaxloco
 from jaxloco import planners as pl
 
-sys.path.insert(0, str(Path(__file__).parent))
-from minlp_common import machine, write  # noqa: E402
-
-MODES = ("parametric", "per-sequence", "session2")
+DEVICE = "cpu"  # the planner runs on the host
+# setting -> keyword arguments of solve_sequences
+MODES = {
+    "parametric": {"parametric": True},
+    "per-sequence": {"parametric": False},
+    "per-sequence-feasible-mode": {"parametric": False, "kinematic_options": {}},
+}
 
 
 def one_run(scenario: str, timing: str, mode: str, durations=None) -> dict:
-    sc = pl.load_scenario(scenario)
-    prob = minlp.build(sc, timing, durations=durations)
-    kin_opts = sequence.KINEMATIC_OPTIONS
-    if mode == "session2":
-        sequence.KINEMATIC_OPTIONS = {}
+    prob = pl.build(pl.load_scenario(scenario), timing, durations=durations)
     t0 = time.perf_counter()
-    try:
-        values, info = sequence.solve_sequences(prob, parametric=mode == "parametric")
-    finally:
-        sequence.KINEMATIC_OPTIONS = kin_opts
+    values, info = pl.solve_sequences(prob, **MODES[mode])
     wall = time.perf_counter() - t0
-    settings = {"ipopt": info.pop("ipopt_options")}
-    sol = minlp.solution_from_values(
+    sol = pl.solution_from_values(
         prob,
         values,
         {
@@ -59,10 +51,10 @@ def one_run(scenario: str, timing: str, mode: str, durations=None) -> dict:
             "status": "feasible",
             "time_s": info["time_s"],
             "first_feasible_heuristic": info["heuristic"],
-            "settings": settings | {"strategy": "sequence", "timing": timing},
+            "settings": {"ipopt": info["ipopt_options"], "strategy": "sequence", "timing": timing},
         },
     )
-    report = verify(make_plan(prob, sol))
+    report = pl.verify(pl.make_plan(prob, sol))
     return {
         "scenario": scenario,
         "timing": timing,
@@ -82,7 +74,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", nargs="+", default=["1", "2"])
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--name", default="minlp_sequence_timing")
+    ap.add_argument("--name", default="minlp_sequence_timing", help="results folder name")
     args = ap.parse_args(argv)
     rows = []
     for scenario in args.scenarios:
@@ -91,12 +83,14 @@ def main(argv=None) -> int:
                 rec = one_run(scenario, "variable", mode)
                 rows.append(rec)
                 print(rec["scenario"], rec["nlp"], f"{rec['time_s_cpu']:.2f}", flush=True)
+    info = jaxloco.run_info() | {"planner": pl.solver_info()}
+    cpu = info["planner"]
     md = [
         "# Sequence strategy: parametric NLP vs one NLP per sequence (variable timing)",
         "",
-        f"Machine: {machine()['note']}. Alternating runs in one process; CPU s to the first "
-        "feasible point (search only, model build excluded); every plan passed SCIP checkSol "
-        "and verify.",
+        f"CPU ({cpu['cpu_count']} cores, load average {cpu['load_average'][0]:.1f}). "
+        "Alternating runs in one process; CPU s to the first feasible point (search only, "
+        "model build excluded); every plan passed SCIP checkSol and verify.",
         "",
         "| scenario | setting | runs | median (s) | min-max (s) | NLPs | time / parametric |",
         "|---|---|---|---|---|---|---|",
@@ -116,11 +110,13 @@ def main(argv=None) -> int:
             )
     ok = all(r["verified"] and r["scip_check"] for r in rows)
     md += ["", f"All plans verified and SCIP-checked: {ok}."]
-    write(
-        args.name,
-        {"machine": machine(), "summary": summary, "all_verified": ok, "rows": rows},
-        "\n".join(md) + "\n",
+    markdown = "\n".join(md) + "\n"
+    pl.write_study(
+        jaxloco.results_path(args.name, DEVICE),
+        {"run_info": info, "summary": summary, "all_verified": ok, "rows": rows},
+        markdown,
     )
+    print(markdown)
     return 0 if ok else 1
 
 

@@ -1,8 +1,9 @@
 """Thesis Table 5.3: time to the first feasible point, SCIP (and variants) vs Ipopt.
 
 Scenarios 1 and 2 with variable timing, then fixed timing at the durations of the
-variable-timing solution (as in 5.7.2). Writes experiments/results/minlp_table_5_3.{json,md}
-and the plans found under experiments/results/minlp_plans/.
+variable-timing solution (as in 5.7.2). Writes experiments/results/minlp_table_5_3/cpu.{json,md}
+(after every case, so an interrupted run keeps what it finished) and the verified plans
+under experiments/results/minlp_plans/.
 
     .venv/bin/python experiments/minlp_table_5_3.py --time-limit 400
 """
@@ -11,10 +12,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from minlp_common import RESULTS, fmt_time, machine, run_case, write  # noqa: E402
+from jaxloco.planners import CASE_CONFIGS, format_case_time, solve_case, solver_info, write_study
+
+import jaxloco
+
+DEVICE = "cpu"  # the planner runs on the host
 
 THESIS = {  # Table 5.3 (seconds; None = time limit 1800 s)
     ("scip", "1", "variable"): 0.53,
@@ -29,10 +32,13 @@ THESIS = {  # Table 5.3 (seconds; None = time limit 1800 s)
 
 
 def _write(args, rows: list, quiet: bool = False) -> None:
+    info = jaxloco.run_info() | {"planner": solver_info()}
+    cpu = info["planner"]
     md = [
         "# Table 5.3: time to first feasible point",
         "",
-        f"Machine: {machine()['note']}. Time limit {args.time_limit:.0f} CPU s per solve.",
+        f"CPU ({cpu['cpu_count']} cores, load average {cpu['load_average'][0]:.1f}); "
+        f"solver-reported CPU s; time limit {args.time_limit:.0f} CPU s per solve.",
         "Fixed timing uses the durations of the first verified variable-timing plan, in the "
         f"order of the configs ({', '.join(args.configs)}).",
         "",
@@ -43,39 +49,45 @@ def _write(args, rows: list, quiet: bool = False) -> None:
         kind = "ipopt" if r["config"] == "ipopt" else "scip"
         th = THESIS.get((kind, r["scenario"], r["timing"]), "")
         th = "time limit (1800)" if th is None else th
-        here = fmt_time(r) if "wall_s" in r else r["status"]
+        here = format_case_time(r) if "wall_s" in r else r["status"]
         heur = r.get("first_feasible_heuristic") or ""
         md.append(f"| {r['config']} | {r['scenario']} | {r['timing']} | {th} | {here} | {heur} |")
-    write(
-        args.name,
+    markdown = "\n".join(md) + "\n"
+    write_study(
+        jaxloco.results_path(args.name, DEVICE),
         {
-            "machine": machine(),
+            "run_info": info,
             "time_limit_s": args.time_limit,
             "complete": not quiet,
             "rows": rows,
             "thesis": {"|".join(k): v for k, v in THESIS.items()},
         },
-        "\n".join(md) + "\n",
-        quiet=quiet,
+        markdown,
     )
+    if not quiet:
+        print(markdown)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--time-limit", type=float, default=400.0, help="CPU s per solve")
     ap.add_argument("--scenarios", nargs="+", default=["1", "2"])
-    ap.add_argument("--configs", nargs="+", default=["scip-thesis", "scip-tight", "sequence"])
+    ap.add_argument(
+        "--configs",
+        nargs="+",
+        choices=sorted(CASE_CONFIGS),
+        default=["scip-thesis", "scip-tight", "sequence"],
+    )
     ap.add_argument("--no-ipopt", action="store_true")
     ap.add_argument("--name", default="minlp_table_5_3")
     args = ap.parse_args(argv)
-    plans = RESULTS / "minlp_plans"
-    plans.mkdir(parents=True, exist_ok=True)
+    plans = jaxloco.results_path(args.name, DEVICE).parents[1] / "minlp_plans"
     configs = list(args.configs) + ([] if args.no_ipopt else ["ipopt"])
     rows = []
     for scenario in args.scenarios:
         durations = None  # from the first verified variable-timing plan (config order)
         for config in configs:
-            rec = run_case(
+            rec = solve_case(
                 scenario,
                 "variable",
                 config,
@@ -83,7 +95,7 @@ def main(argv=None) -> int:
                 plan_out=plans / f"scenario{scenario}_variable_{config}.json",
             )
             rows.append(rec)
-            print(rec["scenario"], rec["timing"], config, fmt_time(rec), flush=True)
+            print(rec["scenario"], rec["timing"], config, format_case_time(rec), flush=True)
             _write(args, rows, quiet=True)
             if durations is None and rec.get("verified") and config != "ipopt":
                 durations = rec["durations"]
@@ -100,7 +112,7 @@ def main(argv=None) -> int:
                     }
                 )
                 continue
-            rec = run_case(
+            rec = solve_case(
                 scenario,
                 "fixed",
                 config,
@@ -109,7 +121,7 @@ def main(argv=None) -> int:
                 plan_out=plans / f"scenario{scenario}_fixed_{config}.json",
             )
             rows.append(rec)
-            print(rec["scenario"], rec["timing"], config, fmt_time(rec), flush=True)
+            print(rec["scenario"], rec["timing"], config, format_case_time(rec), flush=True)
             _write(args, rows, quiet=True)
     _write(args, rows)
     return 0

@@ -1,10 +1,11 @@
 """Thesis Table 5.4: variability of the time to first feasible point with Δx and SCIP seeds.
 
 The final region (E2 in scenario 1, E4 in scenario 2) moves by Δx ∈ {-2, -1, 0, 1, 2} mm
-along world x; each case runs with several SCIP permutation seeds. Writes
-experiments/results/minlp_table_5_4.{json,md}.
+along world x; each case runs with several seeds (SCIP permutation seeds, or the tie order
+of the sequence search). Writes experiments/results/minlp_table_5_4_<config>/cpu.{json,md}
+after every case (an interrupted run keeps what it finished).
 
-    .venv/bin/python experiments/minlp_table_5_4.py --time-limit 400 --seeds 0 1 2
+    .venv/bin/python experiments/minlp_table_5_4.py --config sequence --seeds none 0 1 2
 """
 
 from __future__ import annotations
@@ -12,10 +13,12 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from minlp_common import fmt_time, machine, run_case, write  # noqa: E402
+from jaxloco.planners import CASE_CONFIGS, format_case_time, solve_case, solver_info, write_study
+
+import jaxloco
+
+DEVICE = "cpu"  # the planner runs on the host
 
 THESIS = {
     "1": {-2: 0.57, -1: 0.52, 0: 0.53, 1: 0.48, 2: 0.50},
@@ -24,6 +27,8 @@ THESIS = {
 
 
 def _write(args, rows: list, quiet: bool = False) -> None:
+    info = jaxloco.run_info() | {"planner": solver_info()}
+    cpu = info["planner"]
     seeds_note = (
         "seeds permute the order of equally ranked contact sequences (none: lexicographic)"
         if args.config == "sequence"
@@ -32,7 +37,8 @@ def _write(args, rows: list, quiet: bool = False) -> None:
     md = [
         f"# Table 5.4: time to first feasible point vs Δx ({args.config}, {args.timing} timing)",
         "",
-        f"Machine: {machine()['note']}. Time limit {args.time_limit:.0f} CPU s per solve; "
+        f"CPU ({cpu['cpu_count']} cores, load average {cpu['load_average'][0]:.1f}); "
+        f"solver-reported CPU s; time limit {args.time_limit:.0f} CPU s per solve; "
         f"{seeds_note}: {args.seeds}.",
         "",
         "| scenario | Δx (mm) | thesis (s) | here, per seed (s) | solved | median (s) |",
@@ -48,13 +54,14 @@ def _write(args, rows: list, quiet: bool = False) -> None:
             th = "time limit (400)" if th is None else th
             med = f"{statistics.median(ok):.2f}" if ok else "-"
             md.append(
-                f"| {scenario} | {dx:+.0f} | {th} | {'; '.join(fmt_time(r) for r in rs)} "
+                f"| {scenario} | {dx:+.0f} | {th} | {'; '.join(format_case_time(r) for r in rs)} "
                 f"| {len(ok)}/{len(rs)} | {med} |"
             )
-    write(
-        args.name,
+    markdown = "\n".join(md) + "\n"
+    write_study(
+        jaxloco.results_path(args.name or f"minlp_table_5_4_{args.config}", DEVICE),
         {
-            "machine": machine(),
+            "run_info": info,
             "config": args.config,
             "time_limit_s": args.time_limit,
             "seeds": args.seeds,
@@ -62,9 +69,10 @@ def _write(args, rows: list, quiet: bool = False) -> None:
             "complete": not quiet,
             "rows": rows,
         },
-        "\n".join(md) + "\n",
-        quiet=quiet,
+        markdown,
     )
+    if not quiet:
+        print(markdown)
 
 
 def main(argv=None) -> int:
@@ -79,19 +87,21 @@ def main(argv=None) -> int:
         default=[0, 1, 2],
         help="integers, or 'none' (no permutation / the deterministic order)",
     )
-    ap.add_argument("--config", default="scip-thesis")
-    ap.add_argument("--timing", default="variable")
-    ap.add_argument("--name", default="minlp_table_5_4")
+    ap.add_argument("--config", choices=sorted(CASE_CONFIGS), default="scip-thesis")
+    ap.add_argument("--timing", choices=["variable", "fixed"], default="variable")
+    ap.add_argument(
+        "--name", default=None, help="results folder name (default: minlp_table_5_4_<config>)"
+    )
     args = ap.parse_args(argv)
     rows = []
     for scenario in args.scenarios:
         for dx in args.dx:
             for seed in args.seeds:
-                rec = run_case(
+                rec = solve_case(
                     scenario, args.timing, args.config, args.time_limit, dx_mm=dx, seed=seed
                 )
                 rows.append(rec)
-                print(scenario, dx, seed, fmt_time(rec), flush=True)
+                print(scenario, dx, seed, format_case_time(rec), flush=True)
                 _write(args, rows, quiet=True)  # partial results survive an interrupted run
     _write(args, rows)
     return 0

@@ -18,6 +18,7 @@ Modules, one concern each:
 - :mod:`.model_nlp`, :mod:`.mccormick` -- the MINLP read back as an NLP (Ipopt baseline)
   and the McCormick warm start (strategy ``"mccormick"``);
 - :mod:`.solve`, :mod:`.api` -- the strategies behind one call, and :func:`plan`;
+- :mod:`.study` -- one case of a planner table (Tables 5.3, 5.4), recorded;
 - :mod:`.document`, :mod:`.verifier` -- plan documents and their independent verifier.
 
 The scenario, document and verifier names need NumPy only. The solver names need the
@@ -54,6 +55,11 @@ _SOLVER_NAMES = {
     "CasadiNLP": "model_nlp",
     "solve_ipopt_baseline": "model_nlp",
     "solve_mccormick": "mccormick",
+    "CASE_CONFIGS": "study",
+    "format_case_time": "study",
+    "solver_info": "study",
+    "solve_case": "study",
+    "write_study": "study",
 }
 
 
@@ -70,6 +76,7 @@ def __dir__():
 
 
 __all__ = [
+    "CASE_CONFIGS",
     "PLAN_SCHEMA",
     "PLAN_TOLERANCES",
     "PROFILES",
@@ -90,6 +97,7 @@ __all__ = [
     "foothold_margin",
     "footholds_feasible",
     "footholds_global",
+    "format_case_time",
     "format_report",
     "load_plan",
     "load_scenario",
@@ -101,6 +109,9 @@ __all__ = [
     "solve_ipopt_baseline",
     "solve_mccormick",
     "solve_problem",
+    "solve_case",
     "solve_sequences",
+    "solver_info",
     "verify",
+    "write_study",
 ]
