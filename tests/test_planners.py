@@ -554,3 +554,23 @@ def test_planner_package_has_no_import_cycles_and_no_function_level_imports():
 def test_planner_modules_are_small():
     sizes = {p.name: len(p.read_text().splitlines()) for p in _PLANNERS.rglob("*.py")}
     assert max(sizes.values()) <= _MAX_MODULE_LINES, sizes
+
+
+def test_solve_case_records_a_verified_plan_and_a_failure(tmp_path):
+    out = tmp_path / "plans" / "s1.json"
+    rec = pl.solve_case("1", "variable", "sequence", _TIME_LIMIT, plan_out=out)
+    assert rec["found"] and rec["verified"] and rec["plan"] == str(out)
+    assert rec["sequence_search"]["scip_check"] and rec["time_s"] > 0
+    assert pl.verify(pl.load_plan(out))["ok"]
+    d = _scenario_doc()
+    d["initial"]["com"][2] = 1.3  # out of reach: no plan
+    bad = tmp_path / "infeasible.json"
+    bad.write_text(json.dumps(d))
+    rec = pl.solve_case(str(bad), "variable", "sequence", 20.0)
+    assert rec["found"] is False and "no feasible plan" in rec["status"]
+    assert "no solution" in pl.format_case_time(rec)
+    with pytest.raises(ValueError, match="config"):
+        pl.solve_case("1", "variable", "cplex", 1.0)
+    path = pl.write_study(tmp_path / "study" / "cpu.json", {"t": math.inf}, "| a |\n")
+    assert _strict(path.read_text()) == {"t": None}
+    assert path.with_suffix(".md").read_text() == "| a |\n"
