@@ -105,14 +105,17 @@ class Region:
 
     @property
     def normal(self) -> np.ndarray:
+        """(3,) unit contact normal ``n_k`` (world): the third column of ``R_k^w``."""
         return self.rotation[:, 2]
 
     @property
     def vertices_local(self) -> np.ndarray:
+        """(n, 2) vertices of ``P~_k`` in the region frame, counter-clockwise."""
         return polygon_vertices(self.A, self.b)
 
     @property
     def vertices_world(self) -> np.ndarray:
+        """(n, 3) vertices of the region in world, counter-clockwise about :attr:`normal`."""
         v = self.vertices_local
         return (self.rotation[:, :2] @ v.T).T + self.translation
 
@@ -157,6 +160,7 @@ class Scenario:
     raw: dict = field(default_factory=dict, repr=False, compare=False)
 
     def region_index(self, name: str) -> int:
+        """Index of the region called ``name``; raises ScenarioError if there is none."""
         for k, r in enumerate(self.regions):
             if r.name == name:
                 return k

@@ -421,7 +421,7 @@ def test_unreadable_scenario_file(tmp_path, capsys):
 
 
 def test_cli_direct_strategy_scenario1(tmp_path, capsys):
-    """SCIP on the MINLP (the thesis's method, no longer the default) still gives a plan."""
+    """SCIP on the MINLP (the thesis's method; not the default) gives a verified plan."""
     out = tmp_path / "plan.json"
     args = ["plan", "--scenario", "1", "--strategy", "direct", "--time-limit", "60"]
     assert cli.main([*args, "--out", str(out)]) == 0
