@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Runs the named benchmarks on a GPU machine of the device tool (see README "GPU").
 # Usage there: bash experiments/run_gpu_benches.sh OUTDIR "bench_vhip bench_qp ..." [SECONDS_EACH]
+# Each benchmark writes OUTDIR/<benchmark>/<device>.json (+ .png), the layout of
+# experiments/results/ (jaxloco.results_path), so OUTDIR's folders copy over it.
 # Extra arguments for one benchmark: ARGS_<name>, e.g. ARGS_bench_robot="--budget-s 400".
 # Installs the wheels carried in .whl/ (mujoco, mujoco-mjx, brax, ...) and then this checkout
 # itself (a regular, non-editable install, built offline with the image's setuptools) into
@@ -24,12 +26,15 @@ export PYTHONPATH=/tmp/site
 [ -f experiments/gpu_stage_warp.sh ] && bash experiments/gpu_stage_warp.sh
 export PYTHONUNBUFFERED=1 XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_triton_gemm_any=true"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+device=$(python3 -c "from jaxloco import device_slug; print(device_slug())" 2>/dev/null | tail -1)
+[ -n "$device" ] || { echo "no jax device"; exit 1; }
 for n in $names; do
     echo "=== $n (limit ${limit}s)"
     start=$(date +%s)
     extra_var="ARGS_$n"
+    mkdir -p "$out/$n"
     # shellcheck disable=SC2086
-    timeout "$limit" python3 "experiments/$n.py" --out "$out/$n.json" ${!extra_var:-} 2>&1 \
+    timeout "$limit" python3 "experiments/$n.py" --out "$out/$n/$device.json" ${!extra_var:-} 2>&1 \
         | grep -v -e "Failed to import warp" -e "^W0000" | tail -25
     echo "=== $n rc=${PIPESTATUS[0]} $(( $(date +%s) - start ))s"
 done
