@@ -111,7 +111,7 @@ def _end_to_end(n: int, tmp: Path) -> dict:
     """Wall time of complete sweeps (no plot): first run (compiles the chunk program) and
     second run (reuses it)."""
     runs = []
-    rollout._PROGRAMS.clear()  # the first run compiles (unless the persistent cache hits)
+    rollout.clear_programs()  # the first run compiles (unless the persistent cache hits)
     for i in range(2):
         out = tmp / f"e2e_{i}"
         t0 = time.perf_counter()

@@ -45,10 +45,13 @@ CD_X = (0.0, 3.0)
 
 def _chunk_fn(duration: float):
     plant = models.vhip_jax_plant()
-    run = rollout.batched(plant, models.vhip_switch_controller, models.vhip_monitor(), duration)
+    run = rollout.batched(
+        plant, models.vhip_switch_controller, models.vhip_monitor(), duration, param_axes=0
+    )
 
     def fn(clipped, x):
-        # x: (B, 6) = state (4) + per-world (max_leg_force, max_leg_length)
+        # x: (B, 6) = state (4) + per-world (max_leg_force, max_leg_length); every
+        # parameter is per world (param_axes=0)
         p = models.VhipParams(
             z_f=jnp.full(x.shape[:1], Z_F, x.dtype),
             g=jnp.full(x.shape[:1], G, x.dtype),

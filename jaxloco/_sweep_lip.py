@@ -105,9 +105,9 @@ def lip_mjx_plant(timestep: float = models.LIP_MJX_TIMESTEP, substeps: int = 1) 
         d, _, foot, t_stance, n = s
         return jnp.stack([d.qpos[0], d.qpos[1], d.qvel[0], d.qvel[1], foot, t_stance, n])
 
-    def step(params, s, policy, duration):
+    def step(params, s, a, feedback, duration):
+        del feedback, duration
         d, k, foot, t_stance, n = s
-        a = policy(observe(params, s))
         stepped = a[2] > 0.5
         foot = jnp.where(stepped, a[3], foot)
         t_stance = jnp.where(stepped, 0.0, t_stance)
@@ -120,7 +120,7 @@ def lip_mjx_plant(timestep: float = models.LIP_MJX_TIMESTEP, substeps: int = 1) 
         mw = models._gravity_model(params, m)
         for _ in range(substeps):
             d = mjx.step(mw, d)
-        return (d, k + 1, foot, t_stance + period, n), a
+        return d, k + 1, foot, t_stance + period, n
 
     def time(s):
         return s[1].astype(s[2].dtype) * period
@@ -140,7 +140,8 @@ def lip_monitor() -> Monitor:
     def init(params, obs):
         return jnp.zeros((), bool)
 
-    def update(params, fell, obs, action, t, active):
+    def update(params, fell, obs, action, info, t, active):
+        del action, info
         bad = ~jnp.all(jnp.isfinite(obs)) | (jnp.abs(obs[0] - obs[4]) > 10.0 * params.z0)
         bad |= obs[1] <= 0.0
         return fell | (active & bad), ~bad

@@ -114,12 +114,17 @@ def vhip_jax_plant(dt: float = JAX_DT) -> Plant:
     def init(params, x0):
         return x0, jnp.zeros((), x0.dtype)
 
-    def step(params, s, policy, duration):
+    def step(params, s, command, feedback, duration):
+        # Continuous feedback: the law is re-evaluated at every RK4 stage; at the first
+        # stage (the step's start state itself) its value is the engine's ``command``.
         x, t = s
-        omega_f = jnp.sqrt(params.g / params.z_f)
 
-        x, t, u1 = vhip.sundman_rk4_step(policy, x, t, dt, duration, params.g, omega_f)
-        return (x, t), u1
+        def law(y):
+            return command if y is x else feedback(y)
+
+        omega_f = jnp.sqrt(params.g / params.z_f)
+        x, t, _ = vhip.sundman_rk4_step(law, x, t, dt, duration, params.g, omega_f)
+        return x, t
 
     def observe(params, s):
         return s[0]
@@ -246,7 +251,8 @@ def vhip_monitor(tolerance: vhip.BalanceTolerance = vhip.DEFAULT_TOLERANCE) -> M
             jnp.zeros((), jnp.int32),
         )
 
-    def update(params, m, x, u, t, active):
+    def update(params, m, x, u, info, t, active):
+        del info
         leg = _leg(x)
         bad = ~jnp.all(jnp.isfinite(x)) | (x[1] <= 0.0) | (jnp.abs(x[0]) > 100.0 * params.z_f)
         bad |= leg > params.max_leg_length

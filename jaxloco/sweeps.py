@@ -36,11 +36,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloco import _sweep_dist as dist
 from jaxloco import _sweep_io as io
 from jaxloco import _sweep_models as models
 from jaxloco import rollout, vhip
 from jaxloco._sweep_lip import sweep_lip
+from jaxloco.rollout import distributed as dist
 
 VHIP_STATE = ("c_x", "c_z", "cd_x", "cd_z")
 LIP_STATE = ("c_x", "cd_x")

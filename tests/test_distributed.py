@@ -173,7 +173,7 @@ def test_two_process_summary_equals_single_process_summary(runs):
 
 
 def test_distributed_flags_are_validated():
-    from jaxloco import _sweep_dist as dist
+    from jaxloco.rollout import distributed as dist
 
     with pytest.raises(ValueError, match="go together"):
         dist.initialize("127.0.0.1:1234", None, None)

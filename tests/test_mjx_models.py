@@ -115,6 +115,7 @@ def mjx_rollouts():
             params,
             jnp.asarray(X0),
             3.0,
+            param_axes=models.VhipParams(None, 0, None, None, None),  # g per world
             trajectory=True,
         )
     return out
@@ -134,7 +135,8 @@ def test_mjx_vhip_matches_mujoco_c_step_by_step(mjx_rollouts):
     """Every step of the MJX closed loop, redone by MuJoCo C from the same state and ctrl."""
     m = models.load_mj_model("vhip", models.MJX_TIMESTEP)
     d = mujoco.MjData(m)
-    _, x, u = (np.asarray(a, np.float64) for a in mjx_rollouts["clipped"].trajectory)
+    traj = mjx_rollouts["clipped"].trajectory
+    x, u = (np.asarray(a, np.float64) for a in (traj.obs, traj.command))
     worst, moved = 0.0, 0.0
     for i in (0, 1, 3, 4):  # worlds that stay up for the whole horizon, two gravities
         prev = X0[i].astype(np.float64)
@@ -160,7 +162,7 @@ def test_mjx_rollout_matches_vhip_simulate(controller, mjx_rollouts):
         np.asarray(r.outcomes["balanced"])[~near],
         np.asarray(vhip.in_region_of_attraction(X0, 1.0, G_WORLD, clipped=clipped))[~near],
     )
-    t_mjx, x_mjx, _ = (np.asarray(a) for a in r.trajectory)
+    t_mjx, x_mjx = (np.asarray(a) for a in (r.trajectory.t, r.trajectory.obs))
     t_mjx = np.concatenate([np.zeros((len(X0), 1)), t_mjx], axis=1)  # prepend the start
     x_mjx = np.concatenate([X0[:, None], x_mjx], axis=1)
     t_ref, x_ref, _ = (np.asarray(a) for a in ref.trajectory)
@@ -207,7 +209,8 @@ def lip_rollout():
 def test_mjx_lip_matches_mujoco_c_step_by_step(lip_rollout):
     m = models.load_mj_model("lip", models.LIP_MJX_TIMESTEP)
     d = mujoco.MjData(m)
-    _, obs, act = (np.asarray(a, np.float64) for a in lip_rollout.trajectory)
+    traj = lip_rollout.trajectory
+    obs, act = (np.asarray(a, np.float64) for a in (traj.obs, traj.command))
     worst = 0.0
     steps_seen = 0
     captured = np.nonzero(np.asarray(lip_rollout.outcomes["balanced"]))[0]

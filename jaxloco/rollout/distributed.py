@@ -1,4 +1,4 @@
-"""Multi-process (multi-host) helpers for the sweep engine (private).
+"""Multi-process (multi-host) helpers of the chunked engine (:mod:`jaxloco.rollout.chunks`).
 
 JAX's multi-controller runtime: every process runs the same program, ``jax.devices()`` lists
 the devices of all processes, and a computation over a mesh of all of them runs in lock step
@@ -20,9 +20,11 @@ from __future__ import annotations
 
 import jax
 import numpy as np
+from jax.experimental import multihost_utils
 
 
 def process_count() -> int:
+    """The number of processes of the JAX runtime (1 unless ``jax.distributed`` runs)."""
     return jax.process_count()
 
 
@@ -79,8 +81,6 @@ def min_int(value: int) -> int:
     """The minimum of ``value`` over all processes."""
     if process_count() == 1:
         return int(value)
-    from jax.experimental import multihost_utils
-
     return int(np.min(multihost_utils.process_allgather(np.int64(value))))
 
 
@@ -89,8 +89,6 @@ def broadcast_ints(values) -> np.ndarray:
     values = np.asarray(values, np.int64)
     if process_count() == 1:
         return values
-    from jax.experimental import multihost_utils
-
     return np.asarray(multihost_utils.broadcast_one_to_all(values), np.int64)
 
 
@@ -124,6 +122,17 @@ def host(a) -> np.ndarray:
 def sync(name: str) -> None:
     """Barrier over all processes."""
     if process_count() > 1:
-        from jax.experimental import multihost_utils
-
         multihost_utils.sync_global_devices(name)
+
+
+__all__ = [
+    "broadcast_ints",
+    "host",
+    "initialize",
+    "is_main",
+    "min_int",
+    "process_count",
+    "replicate",
+    "sync",
+    "to_global",
+]

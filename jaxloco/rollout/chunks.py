@@ -1,38 +1,30 @@
-"""Batched closed-loop rollouts: one engine for reduced models (pure JAX) and MuJoCo models (MJX).
+"""Sweeps of any size: chunks sized from measured memory, sharded over devices, double-buffered.
 
-A rollout is described by three bundles of pure functions, all written for ONE world:
-
-* a :class:`Plant` (how the state evolves: a pure-JAX integrator of a reduced model, or
-  ``mjx.step`` on an MJX model, see :func:`mjx_plant`),
-* a controller ``(params, obs) -> action`` (e.g. :func:`jaxloco.vhip.clipped_control`),
-* a :class:`Monitor` that folds each step into per-world outcomes (``balanced``, time to
-  converge, peak leg force, ...) so that no trajectory is stored unless asked.
-
-:func:`rollout` runs them for a batch of initial states (``lax.scan`` over the horizon,
-``vmap`` over worlds). :func:`run_chunked` runs a sweep of any size: chunks sized from the
-compiled program's measured memory, sharded over all local devices with ``jax.sharding``,
-double-buffered (chunk ``k + 1`` is dispatched before chunk ``k`` is pulled to the host), with
-a tqdm bar that shows rollouts/s. Over a mesh that spans several processes
-(``jax.distributed``, see docs/multihost.md) every process feeds its own devices and receives
-every chunk's outcomes. :mod:`jaxloco.sweeps` builds the VHIP/LIP sweeps on top.
+:func:`compile_chunked` compiles one chunk program ``(params, x0 (C, n)) -> outputs``, sharded
+over a 1-D device mesh with ``shard_map`` (each device runs the one-device program on its
+slice of worlds), at a chunk size measured from the compiled program's ``memory_analysis()``.
+:func:`run_chunked` runs a sweep chunk by chunk: chunk ``k + 1`` is dispatched before chunk
+``k`` is pulled to the host, finished chunks can be skipped (resumption), and a tqdm bar shows
+rollouts/s. Over a mesh that spans several processes (``jax.distributed``, see
+docs/multihost.md) every process feeds its own devices and receives every chunk's outputs.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 import os
 import time
+from collections import OrderedDict
 from collections.abc import Callable, Iterable
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import lax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from tqdm.auto import tqdm
 
-from jaxloco import _sweep_dist as dist
+from jaxloco.rollout.distributed import host, is_main, min_int, replicate, to_global
 
 # Chunking defaults. On accelerators the chunk is sized from device.memory_stats(); the CPU
 # backend reports no memory statistics, so there a fixed budget is used (documented in
@@ -42,252 +34,6 @@ CPU_MAX_CHUNK_PER_DEVICE = 1 << 14
 ACCEL_MAX_CHUNK_PER_DEVICE = 1 << 22
 ACCEL_MEMORY_FRACTION = 0.4  # of the free device memory, per chunk (two are in flight)
 MIN_CHUNK_PER_DEVICE = 64
-
-
-class Plant(NamedTuple):
-    """A system the engine can roll out, as pure functions of one world.
-
-    Attributes:
-      init: ``(params, x0) -> state``: the plant state for an initial reduced state ``x0``.
-      step: ``(params, state, policy, duration) -> (state, action)``: advance one step under
-        ``policy(obs) -> action``; ``action`` is the command applied at the step's start.
-        Pure-JAX plants may evaluate ``policy`` inside the integrator stages (continuous
-        feedback); MJX plants hold it over the step (zero-order hold).
-      observe: ``(params, state) -> obs``: the controller's input (e.g. ``(c_x, c_z, cd_x, cd_z)``).
-      time: ``state -> t``: physical time [s].
-      n_steps: ``duration -> int``: scan length that covers a horizon.
-    """
-
-    init: Callable
-    step: Callable
-    observe: Callable
-    time: Callable
-    n_steps: Callable
-
-
-class Monitor(NamedTuple):
-    """Per-world outcome accumulator.
-
-    Attributes:
-      init: ``(params, obs0) -> carry``.
-      update: ``(params, carry, obs, action, t, active) -> (carry, ok)``: fold in the state
-        reached by a step (``active``: the world was still running); ``ok=False`` stops the
-        world (it fell) and the state before the step is kept.
-      stopped: ``(params, carry) -> bool``: the world no longer evolves.
-      finalize: ``(params, carry, obs, t, duration) -> dict[str, Array]``: the outcomes.
-    """
-
-    init: Callable
-    update: Callable
-    stopped: Callable
-    finalize: Callable
-
-
-class RolloutResult(NamedTuple):
-    """Outputs of :func:`rollout`.
-
-    Attributes:
-      outcomes: dict of per-world arrays, leading axis ``B`` (from ``Monitor.finalize``).
-      trajectory: ``None`` or ``(t, obs, action)`` shaped ``(B, T)``, ``(B, T, n)``, ``(B, T)``:
-        the state after each step (the initial state is not repeated).
-    """
-
-    outcomes: dict
-    trajectory: tuple | None = None
-
-
-def _tree_where(cond, new, old):
-    return jax.tree.map(lambda a, b: jnp.where(cond, a, b), new, old)
-
-
-def _rollout_one(plant, controller, monitor, n_steps, duration, trajectory, unroll, params, x0):
-    policy = functools.partial(controller, params)
-    s = plant.init(params, x0)
-    carry = monitor.init(params, plant.observe(params, s))
-    horizon = duration * (1.0 - 1e-7)  # as vhip.simulate
-
-    def body(c, _):
-        s, m = c
-        active = (plant.time(s) < horizon) & ~monitor.stopped(params, m)
-        s_new, action = plant.step(params, s, policy, duration)
-        obs_new = plant.observe(params, s_new)
-        m, ok = monitor.update(params, m, obs_new, action, plant.time(s_new), active)
-        s = _tree_where(active & ok, s_new, s)
-        out = (plant.time(s), plant.observe(params, s), action) if trajectory else None
-        return (s, m), out
-
-    (s, carry), traj = lax.scan(body, (s, carry), None, length=n_steps, unroll=unroll)
-    outcomes = monitor.finalize(params, carry, plant.observe(params, s), plant.time(s), duration)
-    return outcomes, traj
-
-
-def _param_axes(params, batch: int):
-    """vmap axes for params: leaves with a leading axis of size ``batch`` are per world."""
-
-    def axis(leaf):
-        leaf = jnp.asarray(leaf)
-        return 0 if (leaf.ndim >= 1 and leaf.shape[0] == batch) else None
-
-    return jax.tree.map(axis, params)
-
-
-def batched(
-    plant: Plant,
-    controller: Callable,
-    monitor: Monitor,
-    duration: float,
-    *,
-    n_steps: int | None = None,
-    trajectory: bool = False,
-    unroll: int = 1,
-) -> Callable:
-    """The un-jitted batched rollout ``(params, x0 (B, n)) -> RolloutResult``.
-
-    ``params`` leaves with leading axis ``B`` are per world (e.g. gravity per world), all
-    others are shared. Use this to compose extra per-world computations (classification)
-    into one compiled program; :func:`rollout` is the jitted convenience wrapper.
-    """
-    steps = int(plant.n_steps(duration)) if n_steps is None else int(n_steps)
-
-    def run(params, x0):
-        axes = _param_axes(params, x0.shape[0])
-        one = functools.partial(
-            _rollout_one, plant, controller, monitor, steps, duration, trajectory, unroll
-        )
-        outcomes, traj = jax.vmap(one, in_axes=(axes, 0))(params, x0)  # traj: (B, T, ...)
-        return RolloutResult(outcomes, traj)
-
-    return run
-
-
-@functools.partial(
-    jax.jit,
-    static_argnums=(0, 1, 2),
-    static_argnames=("n_steps", "duration", "trajectory", "unroll"),
-)
-def _rollout_jit(plant, controller, monitor, params, x0, *, duration, n_steps, trajectory, unroll):
-    return batched(
-        plant,
-        controller,
-        monitor,
-        duration,
-        n_steps=n_steps,
-        trajectory=trajectory,
-        unroll=unroll,
-    )(params, x0)
-
-
-def rollout(
-    plant: Plant,
-    controller: Callable,
-    monitor: Monitor,
-    params,
-    x0,
-    duration: float,
-    *,
-    n_steps: int | None = None,
-    trajectory: bool = False,
-    unroll: int = 1,
-) -> RolloutResult:
-    """Roll out a batch of initial states under a pure controller for a horizon.
-
-    ``lax.scan`` over time, ``vmap`` over worlds, jitted (``plant``, ``controller`` and
-    ``monitor`` are static: build them once, e.g. with the cached factories of
-    :mod:`jaxloco.sweeps`, so repeated calls do not recompile).
-
-    Args:
-      plant: the system (:class:`Plant`), pure-JAX or MJX.
-      controller: ``(params, obs) -> action``.
-      monitor: the outcome accumulator (:class:`Monitor`).
-      params: pytree of parameters; leaves with leading axis ``B`` are per world.
-      x0: initial states ``(B, n)``.
-      duration: horizon [s].
-      n_steps: scan length (default ``plant.n_steps(duration)``).
-      trajectory: also return the states after every step.
-      unroll: scan unroll factor (speed only).
-
-    Returns:
-      a :class:`RolloutResult`.
-    """
-    x0 = jnp.asarray(x0)
-    if x0.ndim != 2:
-        raise ValueError(f"x0 must have shape (B, n); got {tuple(x0.shape)}")
-    if not (duration > 0 and math.isfinite(duration)):
-        raise ValueError(f"duration must be finite and > 0; got {duration}")
-    return _rollout_jit(
-        plant,
-        controller,
-        monitor,
-        params,
-        x0,
-        duration=float(duration),
-        n_steps=n_steps,
-        trajectory=bool(trajectory),
-        unroll=int(unroll),
-    )
-
-
-# ------------------------------------------------------------------------------ MJX plants
-
-
-def mjx_plant(
-    mj_model,
-    *,
-    substeps: int = 1,
-    apply_action: Callable,
-    observe: Callable,
-    reset: Callable,
-    model_for: Callable | None = None,
-) -> Plant:
-    """A :class:`Plant` that advances an MJX model with ``mjx.step`` (one world).
-
-    The policy runs once per control step and its action is held for ``substeps`` physics
-    steps (zero-order hold). The control period is ``substeps * opt.timestep``.
-
-    Args:
-      mj_model: a ``mujoco.MjModel``.
-      substeps: physics steps per control step.
-      apply_action: ``(params, data, action) -> data`` (writes ``ctrl``, ``mocap_pos``, ...).
-      observe: ``(params, data) -> obs``.
-      reset: ``(params, data, x0) -> data`` (writes ``qpos``/``qvel`` from ``x0``).
-      model_for: ``(params, mjx_model) -> mjx_model`` for per-world model parameters (e.g.
-        ``opt.gravity``); default: the model as is.
-
-    Returns:
-      the plant; its state is ``(mjx.Data, step_count)`` and its time ``count * period``.
-    """
-    from mujoco import mjx
-
-    if substeps < 1:
-        raise ValueError(f"substeps must be >= 1; got {substeps}")
-    m = mjx.put_model(mj_model)
-    d0 = mjx.make_data(mj_model)
-    period = float(mj_model.opt.timestep) * int(substeps)
-    model_for = model_for or (lambda params, mx: mx)
-
-    def init(params, x0):
-        return reset(params, d0, x0), jnp.zeros((), jnp.int32)
-
-    def step(params, s, policy, duration):
-        del duration
-        d, k = s
-        mw = model_for(params, m)
-        action = policy(observe(params, d))
-        d = apply_action(params, d, action)
-        for _ in range(substeps):
-            d = mjx.step(mw, d)
-        return (d, k + 1), action
-
-    def obs(params, s):
-        return observe(params, s[0])
-
-    def t(s):
-        return s[1].astype(jnp.result_type(float)) * period
-
-    def n_steps(duration):
-        return int(round(duration / period))
-
-    return Plant(init, step, obs, t, n_steps)
 
 
 # ------------------------------------------------------------------ devices and chunking
@@ -340,7 +86,7 @@ def _memory_budget(mesh: Mesh) -> tuple[int, int]:
         budget = int(os.environ.get("JAXLOCO_CPU_MEMORY_BUDGET", CPU_MEMORY_BUDGET)) // 2
         cap = CPU_MAX_CHUNK_PER_DEVICE
     # Every process must compile the same chunk size: agree on the smallest budget.
-    return dist.min_int(budget), cap
+    return min_int(budget), cap
 
 
 def _program_bytes(compiled) -> int | None:
@@ -368,7 +114,10 @@ class ChunkedProgram(NamedTuple):
     compile_s: float
 
 
-_PROGRAMS: dict = {}
+# Compiled chunk programs, least recently used last; bounded so that programs (and the
+# functions they close over) of finished sweeps are released.
+_PROGRAMS: OrderedDict = OrderedDict()
+_MAX_PROGRAMS = 16
 
 
 def compile_chunked(
@@ -391,8 +140,9 @@ def compile_chunked(
     halved until it fits. With ``max_chunk_size`` (the sweep size) the worlds are split into
     equal chunks no larger than that.
     ``x0`` is sharded over ``mesh`` (all local devices by default),
-    ``params`` replicated. Compiled programs are cached on ``cache_key`` (default: the
-    function object), so repeated sweeps do not recompile.
+    ``params`` replicated. The last few compiled programs are kept, keyed on ``cache_key``
+    (default ``chunk_fn`` itself, compared by equality: the sweeps' chunk programs are value
+    objects), the shapes of ``params`` and the mesh, so repeated sweeps do not recompile.
     """
     mesh = mesh or local_mesh()
     n_dev = mesh.size
@@ -407,6 +157,7 @@ def compile_chunked(
         tuple((jnp.shape(p), jnp.result_type(p).name) for p in jax.tree.leaves(params)),
     )
     if key in _PROGRAMS:
+        _PROGRAMS.move_to_end(key)
         return _PROGRAMS[key]
     if chunk_size is not None and chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1; got {chunk_size}")
@@ -451,7 +202,14 @@ def compile_chunked(
         per_dev = balanced(min(new, per_dev // 2))
     prog = ChunkedProgram(compiled, size, nbytes, mesh, time.perf_counter() - t0)
     _PROGRAMS[key] = prog
+    while len(_PROGRAMS) > _MAX_PROGRAMS:
+        _PROGRAMS.popitem(last=False)
     return prog
+
+
+def clear_programs() -> None:
+    """Forget the compiled chunk programs (the next :func:`compile_chunked` compiles)."""
+    _PROGRAMS.clear()
 
 
 class ChunkStats(NamedTuple):
@@ -523,13 +281,11 @@ def run_chunked(
     multi = not all(d.process_index == jax.process_index() for d in program.mesh.devices.flat)
     rep = replicated(program.mesh)
     if multi:
-        params = jax.tree.map(lambda p: dist.to_global(p, rep), params)
+        params = jax.tree.map(lambda p: to_global(p, rep), params)
     else:
         params = jax.device_put(params, rep)
     bar = None
-    if progress and dist.is_main():
-        from tqdm.auto import tqdm
-
+    if progress and is_main():
         done_worlds = sum(min(size, n_total - k * size) for k in skip if k < n_chunks)
         bar = tqdm(total=n_total, initial=done_worlds, desc=desc, unit="rollout", unit_scale=True)
     t0 = time.perf_counter()
@@ -537,9 +293,9 @@ def run_chunked(
 
     def finish(k, start, count, out):
         nonlocal rollouts
-        host = jax.tree.map(dist.host, out) if multi else jax.device_get(out)
-        host = jax.tree.map(lambda a: np.asarray(a)[:count], host)
-        on_chunk(k, start, host)
+        got = jax.tree.map(host, out) if multi else jax.device_get(out)
+        got = jax.tree.map(lambda a: np.asarray(a)[:count], got)
+        on_chunk(k, start, got)
         rollouts += count
         if bar is not None:
             bar.update(count)
@@ -551,8 +307,8 @@ def run_chunked(
             count = min(size, n_total - start)
             x0 = _pad(jnp.asarray(sample(start, count)), program.chunk_size)
             if multi:
-                x0 = dist.to_global(x0, x_sharding)
-                out = dist.replicate(program.compiled(params, x0), rep)  # async dispatch
+                x0 = to_global(x0, x_sharding)
+                out = replicate(program.compiled(params, x0), rep)  # async dispatch
             else:
                 x0 = jax.device_put(x0, x_sharding)
                 out = program.compiled(params, x0)  # async dispatch
@@ -569,21 +325,18 @@ def run_chunked(
 
 
 __all__ = [
-    "Plant",
-    "Monitor",
-    "RolloutResult",
-    "ChunkedProgram",
-    "ChunkStats",
-    "batched",
-    "rollout",
-    "mjx_plant",
-    "local_mesh",
-    "global_mesh",
-    "batch_sharding",
-    "replicated",
-    "device_description",
-    "compile_chunked",
-    "run_chunked",
-    "CPU_MEMORY_BUDGET",
+    "ACCEL_MAX_CHUNK_PER_DEVICE",
+    "ACCEL_MEMORY_FRACTION",
     "CPU_MAX_CHUNK_PER_DEVICE",
+    "CPU_MEMORY_BUDGET",
+    "ChunkStats",
+    "ChunkedProgram",
+    "batch_sharding",
+    "clear_programs",
+    "compile_chunked",
+    "device_description",
+    "global_mesh",
+    "local_mesh",
+    "replicated",
+    "run_chunked",
 ]
