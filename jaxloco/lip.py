@@ -5,10 +5,19 @@ Implements thesis section 2.5.1 ((2.14)-(2.16)), the ICP control law of section 
 a maximum step length and a minimum step time (Koolen et al. 2012, Part 1, thesis
 reference [1]).
 
-Conventions: all points are horizontal ground-plane coordinates shaped ``(..., 2)``
-(world frame, metres); scalar parameters (``omega``, ``r_foot``, ...) are shaped ``(...)``
-and broadcast against the leading axes. ``omega = sqrt(g / z0)`` is the LIP natural
-frequency in 1/s.
+Conventions: points are horizontal ground-plane coordinates shaped ``(..., 2)`` (world
+frame, metres); ``omega = sqrt(g / z0)`` is the LIP natural frequency in 1/s.
+
+Broadcasting (one rule for every function here and in :mod:`jaxloco.vhip`): batch axes in
+front, physical axes last. The points of a call broadcast against each other over their
+batch axes ``shape[:-1]``, which gives the call's batch shape; every per-world parameter
+(``omega``, ``t``, ``k``, ``n``, ``r_foot``, ...) must broadcast to that batch shape
+without adding or enlarging an axis. A parameter ``(n,)`` or ``(n, 1)`` fits points
+``(m, n, 2)``; ``(n, 1)`` against points ``(n, 2)`` raises ``ValueError``, as do points
+whose batch shapes do not broadcast. Functions of parameters only (``natural_frequency``,
+the radii) broadcast their parameters against each other. The checks use static shapes,
+so they hold under ``jit``/``vmap``/``grad``; value checks (finite, positive) run on
+concrete inputs only.
 
 Capturability model (derived in ``docs/lip.md``):
 
@@ -35,7 +44,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from jaxloco._checks import check_finite, check_positive, check_trailing, is_concrete
+from jaxloco._checks import (
+    batch_shape,
+    check_param,
+    check_trailing,
+    is_concrete,
+)
 
 __all__ = [
     "CaptureRegion",
@@ -59,11 +73,10 @@ _EPS = 1e-12  # below this, a distance or omega*dt_step counts as zero (guards d
 
 
 # ----------------------------------------------------------------------------- helpers
-def _check_nonnegative(x, name: str) -> jax.Array:
-    x = check_finite(x, name)
-    if is_concrete(x) and not bool(np.all(np.asarray(x) >= 0)):
-        raise ValueError(f"{name} must be >= 0; got {np.asarray(x)!r}")
-    return x
+def _points(**points) -> tuple:
+    """Check ``(..., 2)`` points; returns them followed by their broadcast batch shape."""
+    arrays = [check_trailing(v, 2, k) for k, v in points.items()]
+    return (*arrays, batch_shape(*((k, v, 1) for k, v in zip(points, arrays, strict=True))))
 
 
 def _col(x) -> jax.Array:
@@ -116,8 +129,9 @@ def natural_frequency(z, g=9.81) -> jax.Array:
 
     Implements the frequency of (2.14)/(2.16).
     """
-    z = check_positive(z, "z")
-    g = check_positive(g, "g")
+    batch = batch_shape(("z", z, 0), ("g", g, 0))
+    z = check_param(z, "z", batch, "positive")
+    g = check_param(g, "g", batch, "positive")
     return jnp.sqrt(g / z)
 
 
@@ -135,12 +149,10 @@ def dynamics(c, cd, p, omega) -> tuple[jax.Array, jax.Array]:
 
     Implements (2.14).
     """
-    c = check_trailing(c, 2, "c")
-    cd = check_trailing(cd, 2, "cd")
-    p = check_trailing(p, 2, "p")
-    omega = check_positive(omega, "omega")
+    c, cd, p, batch = _points(c=c, cd=cd, p=p)
+    omega = check_param(omega, "omega", batch, "positive")
     cdd = _col(omega) ** 2 * (c - p)
-    return jnp.broadcast_to(cd, cdd.shape), cdd
+    return jnp.broadcast_to(cd, batch + (2,)), jnp.broadcast_to(cdd, batch + (2,))
 
 
 def capture_point(c, cd, omega) -> jax.Array:
@@ -155,9 +167,8 @@ def capture_point(c, cd, omega) -> jax.Array:
       ``(..., 2)`` ICP (m). Implements (2.15), horizontal components (the thesis's
       ``P c_dot`` in the first term is a typo for ``P c``).
     """
-    c = check_trailing(c, 2, "c")
-    cd = check_trailing(cd, 2, "cd")
-    omega = check_positive(omega, "omega")
+    c, cd, batch = _points(c=c, cd=cd)
+    omega = check_param(omega, "omega", batch, "positive")
     return c + cd / _col(omega)
 
 
@@ -171,9 +182,8 @@ def capture_point_dynamics(xi, p, omega) -> jax.Array:
 
     Implements (2.16).
     """
-    xi = check_trailing(xi, 2, "xi")
-    p = check_trailing(p, 2, "p")
-    omega = check_positive(omega, "omega")
+    xi, p, batch = _points(xi=xi, p=p)
+    omega = check_param(omega, "omega", batch, "positive")
     return _col(omega) * (xi - p)
 
 
@@ -188,10 +198,9 @@ def icp_evolution(xi0, p, omega, t) -> jax.Array:
 
     The closed-form solution of (2.16).
     """
-    xi0 = check_trailing(xi0, 2, "xi0")
-    p = check_trailing(p, 2, "p")
-    omega = check_positive(omega, "omega")
-    t = check_finite(t, "t")
+    xi0, p, batch = _points(xi0=xi0, p=p)
+    omega = check_param(omega, "omega", batch, "positive")
+    t = check_param(t, "t", batch)
     return p + (xi0 - p) * jnp.exp(_col(omega) * _col(t))
 
 
@@ -199,7 +208,9 @@ def icp_control(xi, xi_r, xid_r, omega, k=3.0) -> jax.Array:
     """Desired CoP of the ICP tracking law ``p_d = xi - xid_r / omega + k (xi - xi_r)``.
 
     With ``p = p_d`` in (2.16) the tracking error obeys ``e_dot = -k omega e``
-    (``e = xi - xi_r``), so ``k`` is dimensionless; the thesis uses ``k = 3``.
+    (``e = xi - xi_r``), so ``k`` is dimensionless; the thesis uses ``k = 3``. Points shaped
+    ``(2,)`` with scalar ``omega`` and ``k`` (one world, e.g. inside a jitted controller)
+    are the simplest case of the broadcasting rule.
 
     Args:
       xi: ``(..., 2)`` measured ICP (m).
@@ -211,22 +222,24 @@ def icp_control(xi, xi_r, xid_r, omega, k=3.0) -> jax.Array:
     Returns:
       ``(..., 2)`` desired CoP ``p_d`` (m), unclipped. Implements (3.15).
     """
-    xi = check_trailing(xi, 2, "xi")
-    xi_r = check_trailing(xi_r, 2, "xi_r")
-    xid_r = check_trailing(xid_r, 2, "xid_r")
-    omega = check_positive(omega, "omega")
-    k = check_positive(k, "k")
+    xi, xi_r, xid_r, batch = _points(xi=xi, xi_r=xi_r, xid_r=xid_r)
+    omega = check_param(omega, "omega", batch, "positive")
+    k = check_param(k, "k", batch, "positive")
     return xi - xid_r / _col(omega) + _col(k) * (xi - xi_r)
 
 
 # ------------------------------------------------------------------ capture regions
-def _check_region_params(r_foot, l_max, dt_step, omega):
+def _check_region_params(batch, r_foot, l_max, dt_step, omega):
     return (
-        _check_nonnegative(r_foot, "r_foot"),
-        _check_nonnegative(l_max, "l_max"),
-        _check_nonnegative(dt_step, "dt_step"),
-        check_positive(omega, "omega"),
+        check_param(r_foot, "r_foot", batch, "nonnegative"),
+        check_param(l_max, "l_max", batch, "nonnegative"),
+        check_param(dt_step, "dt_step", batch, "nonnegative"),
+        check_param(omega, "omega", batch, "positive"),
     )
+
+
+def _params_batch(**params) -> tuple[int, ...]:
+    return batch_shape(*((k, v, 0) for k, v in params.items()))
 
 
 def capture_region_radius(n, r_foot, l_max, dt_step, omega) -> jax.Array:
@@ -248,8 +261,9 @@ def capture_region_radius(n, r_foot, l_max, dt_step, omega) -> jax.Array:
       ``(...)`` radius ``d_N`` (m) about the stance foot point within which the ICP must
       lie for the state to be N-step capturable.
     """
-    n = _check_nonnegative(n, "n")
-    r_foot, l_max, dt_step, omega = _check_region_params(r_foot, l_max, dt_step, omega)
+    batch = _params_batch(n=n, r_foot=r_foot, l_max=l_max, dt_step=dt_step, omega=omega)
+    n = check_param(n, "n", batch, "nonnegative")
+    r_foot, l_max, dt_step, omega = _check_region_params(batch, r_foot, l_max, dt_step, omega)
     return r_foot + l_max * _geometric_sum(n, omega * dt_step)
 
 
@@ -265,7 +279,8 @@ def capture_region_radii(n_max: int, r_foot, l_max, dt_step, omega) -> jax.Array
     """
     if int(n_max) != n_max or n_max < 0:
         raise ValueError(f"n_max must be an integer >= 0; got {n_max!r}")
-    r_foot, l_max, dt_step, omega = _check_region_params(r_foot, l_max, dt_step, omega)
+    batch = _params_batch(r_foot=r_foot, l_max=l_max, dt_step=dt_step, omega=omega)
+    r_foot, l_max, dt_step, omega = _check_region_params(batch, r_foot, l_max, dt_step, omega)
     n = jnp.arange(int(n_max) + 1)
     return _col(r_foot) + _col(l_max) * _geometric_sum(n, _col(omega * dt_step))
 
@@ -285,10 +300,11 @@ def is_n_step_capturable(c, cd, foot, n, r_foot, l_max, dt_step, omega) -> jax.A
       3D-LIPM with finite-sized foot, minimum step time, maximum step length); the
       brute-force counterpart is :func:`simulate_stepping`.
     """
-    xi = capture_point(c, cd, omega)
-    foot = check_trailing(foot, 2, "foot")
-    d_n = capture_region_radius(n, r_foot, l_max, dt_step, omega)
-    return _norm(xi - foot) <= d_n
+    c, cd, foot, batch = _points(c=c, cd=cd, foot=foot)
+    n = check_param(n, "n", batch, "nonnegative")
+    r_foot, l_max, dt_step, omega = _check_region_params(batch, r_foot, l_max, dt_step, omega)
+    xi = c + cd / _col(omega)
+    return _norm(xi - foot) <= r_foot + l_max * _geometric_sum(n, omega * dt_step)
 
 
 class CaptureRegion(NamedTuple):
@@ -325,37 +341,32 @@ def capture_region(xi, foot, n, r_foot, l_max, dt_step, omega, t_step=None) -> C
       Fig. 2-7; stepping later can add footholds beyond the predicted ICP (a state that
       is capturable at all is always capturable by stepping at ``dt_step``).
     """
-    xi = check_trailing(xi, 2, "xi")
-    foot = check_trailing(foot, 2, "foot")
-    n = check_finite(n, "n")
+    xi, foot, batch = _points(xi=xi, foot=foot)
+    n = check_param(n, "n", batch)
     if is_concrete(n) and not bool(np.all(np.asarray(n) >= 1)):
         raise ValueError(f"n must be >= 1 for a capture region; got {np.asarray(n)!r}")
-    r_foot, l_max, dt_step, omega = _check_region_params(r_foot, l_max, dt_step, omega)
-    if t_step is None:
-        t_step = dt_step
-    t_step = check_finite(t_step, "t_step")
+    r_foot, l_max, dt_step, omega = _check_region_params(batch, r_foot, l_max, dt_step, omega)
+    t_step = dt_step if t_step is None else check_param(t_step, "t_step", batch)
     if is_concrete(t_step) and not bool(np.all(np.asarray(t_step) >= np.asarray(dt_step))):
         raise ValueError(f"t_step must be >= dt_step; got {np.asarray(t_step)!r}")
     big_b = jnp.exp(omega * t_step)
-    center = foot + _col(big_b) * (xi - foot)
-    radius = (big_b - 1.0) * r_foot + capture_region_radius(
-        jnp.asarray(n) - 1, r_foot, l_max, dt_step, omega
-    )
-    shape = jnp.broadcast_shapes(center.shape, foot.shape)
+    d_prev = r_foot + l_max * _geometric_sum(n - 1, omega * dt_step)
     return CaptureRegion(
-        center=jnp.broadcast_to(center, shape),
-        radius=jnp.broadcast_to(radius, shape[:-1]),
-        reach_center=jnp.broadcast_to(foot, shape),
-        reach_radius=jnp.broadcast_to(l_max, shape[:-1]),
+        center=jnp.broadcast_to(foot + _col(big_b) * (xi - foot), batch + (2,)),
+        radius=jnp.broadcast_to((big_b - 1.0) * r_foot + d_prev, batch),
+        reach_center=jnp.broadcast_to(foot, batch + (2,)),
+        reach_radius=jnp.broadcast_to(l_max, batch),
     )
 
 
 def in_capture_region(q, region: CaptureRegion) -> jax.Array:
     """Whether foothold(s) ``q`` ``(..., 2)`` lie in ``region``; returns ``(...)`` bool."""
-    q = check_trailing(q, 2, "q")
-    return (_norm(q - region.center) <= region.radius) & (
-        _norm(q - region.reach_center) <= region.reach_radius
+    q, center, reach_center, batch = _points(
+        q=q, center=region.center, reach_center=region.reach_center
     )
+    radius = check_param(region.radius, "region.radius", batch, "nonnegative")
+    reach_radius = check_param(region.reach_radius, "region.reach_radius", batch, "nonnegative")
+    return (_norm(q - center) <= radius) & (_norm(q - reach_center) <= reach_radius)
 
 
 # ------------------------------------------------------------- brute-force stepping
@@ -506,33 +517,27 @@ def simulate_stepping(
       r_foot, l_max, dt_step: ``(...)`` foot radius, maximum step length (m) and minimum
         step time (s), all >= 0.
       omega: ``(...)`` natural frequency (1/s), > 0.
-      plan: optional open-loop :class:`SteppingPlan` with leading axes broadcastable to
-        the batch shape.
+      plan: optional open-loop :class:`SteppingPlan`, per world: its leading axes
+        broadcast to the batch shape (the module's broadcasting rule).
       n_substeps: static RK4 steps per stance.
       tol: ``(...)`` capture tolerance on the ICP-to-foot distance (m), >= 0.
 
     Returns:
-      :class:`SteppingResult` with leading axes the broadcast batch shape of the inputs.
+      :class:`SteppingResult` with leading axes the batch shape of ``c``, ``cd``, ``foot``.
     """
     if int(n_steps) != n_steps or n_steps < 0:
         raise ValueError(f"n_steps must be an integer >= 0; got {n_steps!r}")
     if int(n_substeps) != n_substeps or n_substeps < 1:
         raise ValueError(f"n_substeps must be an integer >= 1; got {n_substeps!r}")
-    c = check_trailing(c, 2, "c")
-    cd = check_trailing(cd, 2, "cd")
-    foot = check_trailing(foot, 2, "foot")
-    r_foot, l_max, dt_step, omega = _check_region_params(r_foot, l_max, dt_step, omega)
-    tol = _check_nonnegative(tol, "tol")
+    c, cd, foot, batch = _points(c=c, cd=cd, foot=foot)
+    r_foot, l_max, dt_step, omega = _check_region_params(batch, r_foot, l_max, dt_step, omega)
+    tol = check_param(tol, "tol", batch, "nonnegative")
     n_steps, n_substeps = int(n_steps), int(n_substeps)
-
-    scalars = [jnp.asarray(x) for x in (r_foot, l_max, dt_step, omega, tol)]
-    batch = jnp.broadcast_shapes(
-        c.shape[:-1], cd.shape[:-1], foot.shape[:-1], *(s.shape for s in scalars)
-    )
+    scalars = (r_foot, l_max, dt_step, omega, tol)
     if plan is not None:
         cop = check_trailing(plan.cop, 2, "plan.cop")
         step = check_trailing(plan.step, 2, "plan.step")
-        t_stance = _check_nonnegative(plan.t_stance, "plan.t_stance")
+        t_stance = jnp.asarray(plan.t_stance)
         if cop.ndim < 2 or cop.shape[-2] != n_steps + 1:
             raise ValueError(f"plan.cop must have shape (..., {n_steps + 1}, 2); got {cop.shape}")
         if step.ndim < 2 or step.shape[-2] != n_steps:
@@ -541,7 +546,9 @@ def simulate_stepping(
             raise ValueError(
                 f"plan.t_stance must have shape (..., {n_steps}); got {t_stance.shape}"
             )
-        batch = jnp.broadcast_shapes(batch, cop.shape[:-2], step.shape[:-2], t_stance.shape[:-1])
+        check_param(cop, "plan.cop", batch, core=2)
+        check_param(step, "plan.step", batch, core=2)
+        check_param(t_stance, "plan.t_stance", batch, "nonnegative", core=1)
 
     dtype = jnp.result_type(c, cd, foot, *scalars, float)
     n_world = int(np.prod(batch, dtype=np.int64))

@@ -66,8 +66,9 @@ def test_natural_frequency_and_dynamics():
     assert np.isclose(lip.natural_frequency(0.8, 9.8), np.sqrt(9.8 / 0.8), rtol=1e-12)
     z = jnp.array([0.5, 1.0, 2.0])
     np.testing.assert_allclose(lip.natural_frequency(z), np.sqrt(9.81 / np.asarray(z)))
-    c, cd, p = jnp.array([0.3, -0.1]), jnp.array([0.2, 0.5]), jnp.array([0.1, 0.1])
-    w = jnp.array([2.0, 3.0])  # broadcasts against a batch of 2
+    c = jnp.array([[0.3, -0.1], [-0.2, 0.4]])  # a batch of 2; cd and p are shared
+    cd, p = jnp.array([0.2, 0.5]), jnp.array([0.1, 0.1])
+    w = jnp.array([2.0, 3.0])  # one per world
     cd_out, cdd = jax.jit(lip.dynamics)(c, cd, p, w)
     np.testing.assert_allclose(cd_out, np.broadcast_to(cd, (2, 2)))
     np.testing.assert_allclose(cdd, np.asarray(w)[:, None] ** 2 * np.asarray(c - p))
@@ -362,3 +363,127 @@ def test_bad_input():
     with pytest.raises(ValueError, match="plan.step"):
         bad = lip.SteppingPlan(jnp.zeros((3, 2)), jnp.zeros((1, 2)), jnp.zeros(2))
         lip.simulate_stepping(ok2, ok2, ok2, 2, 0.1, 0.6, 0.3, 3.0, plan=bad)
+
+
+# ------------------------------------------------------------------ broadcasting rule
+@st.composite
+def _batch_and_param_shape(draw):
+    """A batch shape and a parameter shape that fits it (broadcasts to it without adding or
+    enlarging an axis) or, with ``fits=False``, one that does not."""
+    batch = tuple(draw(st.lists(st.integers(1, 3), max_size=3)))
+    k = draw(st.integers(0, len(batch)))
+    shape = [1 if draw(st.booleans()) else d for d in batch[len(batch) - k :]]
+    fits = draw(st.booleans())
+    if not fits:
+        if shape and draw(st.booleans()):
+            i = draw(st.integers(0, len(shape) - 1))
+            shape[i] = batch[len(batch) - k + i] + 1  # enlarges or mismatches an axis
+        else:
+            shape = [draw(st.integers(1, 3))] + list(batch)  # adds an axis in front
+    return batch, tuple(shape), fits
+
+
+def _point_fns():
+    """(name, call(points, param), NumPy reference(points, param)) for the parameter-taking
+    point functions; the parameter is broadcast explicitly in the reference."""
+    r, l, dt = _R, _L, _DT
+
+    def xi_np(c, cd, w):
+        return c + cd / w[..., None]
+
+    def radius_np(w):  # d_3 as a NumPy sum
+        return r + l * np.sum(np.exp(-w[..., None] * dt * np.arange(1, 4)), -1)
+
+    return [
+        ("capture_point", lambda p, w: lip.capture_point(p[0], p[1], w), xi_np),
+        (
+            "icp_evolution",
+            lambda p, t: lip.icp_evolution(p[0], p[1], 3.0, t),
+            lambda a, b, t: b + (a - b) * np.exp(3.0 * t[..., None]),
+        ),
+        (
+            "icp_control",
+            lambda p, k: lip.icp_control(p[0], p[1], p[0] - p[1], 3.0, k),
+            lambda a, b, k: a - (a - b) / 3.0 + k[..., None] * (a - b),
+        ),
+        (
+            "is_n_step_capturable",
+            lambda p, w: lip.is_n_step_capturable(p[0], p[1], jnp.zeros(2), 3, r, l, dt, w),
+            lambda a, b, w: np.linalg.norm(xi_np(a, b, w), axis=-1) <= radius_np(w),
+        ),
+    ]
+
+
+@settings(max_examples=20, deadline=None)
+@given(_batch_and_param_shape(), st.integers(0, 3))
+def test_parameters_broadcast_to_the_points_without_adding_an_axis(shapes, which):
+    """One rule: a per-world parameter broadcasts to the points' batch shape, else ValueError."""
+    batch, pshape, fits = shapes
+    name, fn, ref = _point_fns()[which]
+    rng = np.random.default_rng(len(batch) + 7 * len(pshape))
+    pts = (rng.normal(size=batch + (2,)), rng.normal(size=batch + (2,)))
+    param = rng.uniform(1.0, 4.0, size=pshape)
+    if not fits:
+        with pytest.raises(ValueError, match="without adding an axis"):
+            fn(pts, param)
+        return
+    out = np.asarray(jax.jit(fn)(pts, param))
+    assert out.shape[: len(batch)] == batch and out.ndim in (len(batch), len(batch) + 1)
+    expected = ref(*pts, np.broadcast_to(param, batch))
+    np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-12)
+
+
+def test_per_world_column_against_points_raises(omega):
+    """A parameter (n, 1) against points (n, 2) would broadcast to (n, n, 2)."""
+    n = 4
+    c, cd = np.zeros((n, 2)), np.ones((n, 2))
+    w = np.full((n, 1), omega)
+    calls = [
+        lambda: lip.capture_point(c, cd, w),
+        lambda: lip.icp_evolution(c, cd, w, 0.1),
+        lambda: lip.icp_evolution(c, cd, omega, np.full((n, 1), 0.1)),
+        lambda: lip.is_n_step_capturable(c, cd, c, 1, _R, _L, _DT, w),
+        lambda: lip.icp_control(c, cd, cd, w),
+        lambda: lip.capture_region(c, cd, 1, _R, _L, _DT, w),
+        lambda: lip.dynamics(c, cd, c, w),
+        lambda: lip.simulate_stepping(c, cd, c, 1, _R, _L, _DT, w),
+    ]
+    for call in calls:
+        with pytest.raises(ValueError, match="without adding an axis"):
+            call()
+    # the same values per world, shaped (n,), are fine
+    np.testing.assert_allclose(lip.capture_point(c, cd, w[:, 0]), c + cd / omega)
+
+
+def test_mismatched_batch_shapes_raise_value_error(omega):
+    with pytest.raises(ValueError, match="batch shapes do not broadcast"):
+        lip.capture_point(np.zeros((3, 2)), np.zeros((4, 2)), omega)
+    with pytest.raises(ValueError, match="batch shapes do not broadcast"):
+        lip.is_n_step_capturable(
+            np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((2, 2)), 1, 0.1, 0.6, 0.3, omega
+        )
+    with pytest.raises(ValueError, match="batch shapes do not broadcast"):
+        lip.capture_region_radius(np.zeros(3), np.full(4, 0.1), 0.6, 0.3, omega)
+    # points broadcast against each other: a shared foot, a grid of states
+    grid = lip.is_n_step_capturable(
+        np.zeros((5, 1, 2)), np.ones((3, 2)), np.zeros(2), 1, 0.1, 0.6, 0.3, omega
+    )
+    assert grid.shape == (5, 3)
+
+
+def test_one_world_icp_law_inside_jit(omega):
+    """The controllers' call: points (2,), scalar omega and k, traced."""
+
+    @jax.jit
+    def law(c, cd, xi_r, w, k):
+        xi = lip.capture_point(c, cd, w)
+        return lip.icp_control(xi, xi_r, jnp.zeros(2), w, k)
+
+    c, cd, xi_r = jnp.array([0.1, 0.0]), jnp.array([0.3, -0.2]), jnp.array([0.05, 0.0])
+    p = law(c, cd, xi_r, omega, 3.0)
+    xi = np.asarray(c) + np.asarray(cd) / omega
+    np.testing.assert_allclose(p, xi + 3.0 * (xi - np.asarray(xi_r)), rtol=1e-12)
+    batched = jax.vmap(law, in_axes=(0, 0, None, None, None))(
+        jnp.stack([c, -c]), jnp.stack([cd, cd]), xi_r, omega, 3.0
+    )
+    np.testing.assert_allclose(batched[0], p, rtol=1e-12)
