@@ -12,9 +12,12 @@ Gymnasium (registered on import)::
     gymnasium.make("jaxloco/VHIPBalance-v0")
     gymnasium.make_vec("jaxloco/VHIPBalance-v0", num_envs=1024)   # one jitted step
 
-Brax training: :func:`jaxloco.envs.brax_env.to_brax` and
-:func:`jaxloco.envs.brax_env.wrap_for_training` (imports brax lazily; restores the
-``jax.device_put_*`` functions brax needs, see :mod:`jaxloco.envs._brax_compat`).
+Brax training: :func:`jaxloco.envs.brax_env.to_brax`,
+:func:`jaxloco.envs.brax_env.wrap_for_training` (domain randomisation through
+``randomization_fn``) and ``with brax_env.training_compat(): ppo.train(...)`` (the
+``jax.device_put_*`` functions brax needs, within the block only); importing
+``jaxloco.envs.brax_env`` registers the envs with ``brax.envs``. Learned policies:
+:func:`save_policy`, :func:`load_policy` (``policy(obs) -> action``), :func:`evaluate_policy`.
 See ``docs/envs.md``.
 """
 
@@ -30,6 +33,10 @@ _LAZY = {
     "AtlasBalanceConfig": ("jaxloco.envs.atlas_balance", "AtlasBalanceConfig"),
     "GymEnv": ("jaxloco.envs.gym_env", "GymEnv"),
     "GymVectorEnv": ("jaxloco.envs.gym_env", "GymVectorEnv"),
+    "Policy": ("jaxloco.envs.policy", "Policy"),
+    "evaluate_policy": ("jaxloco.envs.policy", "evaluate_policy"),
+    "load_policy": ("jaxloco.envs.policy", "load_policy"),
+    "save_policy": ("jaxloco.envs.policy", "save_policy"),
 }
 
 __all__ = [
@@ -41,20 +48,25 @@ __all__ = [
     "GymVectorEnv",
     "LIPStepRecovery",
     "LIPStepRecoveryConfig",
+    "Policy",
     "State",
     "VHIPBalance",
     "VHIPBalanceConfig",
     "VmapWrapper",
     "apply_overrides",
+    "evaluate_policy",
     "get_env_class",
     "gym_id",
+    "load_policy",
     "make",
     "register_gymnasium",
+    "save_policy",
 ]
 
 
 def __getattr__(name):
-    # Atlas pulls in MJX and the Gymnasium layer pulls in gymnasium: import on first use.
+    # Atlas pulls in MJX, the Gymnasium layer gymnasium, policies brax and orbax: import
+    # on first use.
     if name in _LAZY:
         import importlib
 

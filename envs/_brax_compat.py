@@ -1,11 +1,12 @@
 """The one place that bridges brax 0.14.2 training to jax >= 0.10.
 
 ``brax.training`` (PPO, SAC, ``brax.training.pmap``) calls ``jax.device_put_replicated``
-and ``jax.device_put_sharded``, which jax 0.10 removed from its public namespace. Before
-``brax.training`` is imported, :func:`ensure_device_put` puts them back: the originals
-from ``jax._src.api`` when that private module still has them, otherwise the small
-reimplementations below (same contract: stack along a new leading device axis, one slice
-per device). Nothing else in jax is touched.
+and ``jax.device_put_sharded`` when it trains, and jax 0.10 removed them from its public
+namespace. :func:`device_put_functions` puts them back for the duration of a ``with``
+block around the training call and restores ``jax`` as it was afterwards (importing
+jaxloco changes nothing in jax): the originals from ``jax._src.api`` when that private
+module still has them, otherwise the small reimplementations below (same contract: stack
+along a new leading device axis, one slice per device). Nothing else in jax is touched.
 
 The restored functions also give their output the sharding that brax's pmapped functions
 give theirs (:func:`pmap_layout`): jax 0.10 lays a pmap output out on a mesh whose axis is
@@ -18,7 +19,8 @@ this every training run compiled its epoch twice (measured on CPU: 8 s for VHIPB
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+from collections.abc import Iterator, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -26,6 +28,7 @@ import numpy as np
 
 __all__ = [
     "BRAX_PMAP_AXIS_NAME",
+    "device_put_functions",
     "device_put_replicated",
     "device_put_sharded",
     "ensure_device_put",
@@ -75,13 +78,15 @@ def device_put_replicated(x, devices: Sequence[jax.Device]):
 
 
 _SOURCE: dict[str, str] = {}
+_NAMES = ("device_put_replicated", "device_put_sharded")
 
 
 def ensure_device_put() -> dict[str, str]:
     """Provide ``jax.device_put_replicated``/``jax.device_put_sharded`` for brax training.
 
     Each comes from jax (if it still has it), else ``jax._src.api``, else the
-    reimplementation above, and is wrapped (once) with :func:`pmap_layout`.
+    reimplementation above, and is wrapped (once) with :func:`pmap_layout`. This sets
+    attributes of ``jax``: use :func:`device_put_functions`, which restores them.
 
     Returns:
       for each name, where it comes from: ``"jax"``, ``"jax._src.api"`` or ``"jaxloco"``.
@@ -104,3 +109,24 @@ def ensure_device_put() -> dict[str, str]:
             current, _SOURCE[name] = ours, "jaxloco"
         setattr(jax, name, _with_pmap_layout(current, devices_arg=1))
     return dict(_SOURCE)
+
+
+@contextlib.contextmanager
+def device_put_functions() -> Iterator[dict[str, str]]:
+    """Within the block, ``jax`` has the functions brax training calls (
+    :func:`ensure_device_put`); on exit its attributes are what they were before.
+
+    Yields:
+      for each name, where it comes from (see :func:`ensure_device_put`).
+    """
+    missing = object()
+    saved = {name: vars(jax).get(name, missing) for name in _NAMES}
+    try:
+        yield ensure_device_put()
+    finally:
+        for name, value in saved.items():
+            if value is missing:
+                if name in vars(jax):
+                    delattr(jax, name)
+            else:
+                setattr(jax, name, value)

@@ -21,11 +21,15 @@ Conventions:
   as "capturable"); its keys and shapes are fixed at ``reset`` so states stack and scan.
 * configs are frozen dataclasses: ``Env.default_config()`` is the locked default and
   ``Env(config=None, **overrides)`` replaces named fields (unknown names raise).
+* domain randomisation: the fields an env lists in ``randomizable`` may be replaced by
+  (traced, per-world) arrays with :meth:`Env.with_params`; the Brax training wrapper
+  (:func:`jaxloco.envs.brax_env.wrap_for_training`) vmaps over them.
 """
 
 from __future__ import annotations
 
 import abc
+import copy
 import dataclasses
 from typing import Any, ClassVar
 
@@ -84,6 +88,8 @@ class Env(abc.ABC):
     Config: ClassVar[type]
     #: Rendering modes supported by :meth:`render` (the Gymnasium layer reads this).
     render_modes: ClassVar[tuple[str, ...]] = ()
+    #: Config fields that :meth:`with_params` may replace by (traced) arrays.
+    randomizable: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, config=None, **overrides):
         config = self.default_config() if config is None else config
@@ -98,6 +104,26 @@ class Env(abc.ABC):
     def default_config(cls):
         """The locked default configuration (a frozen dataclass)."""
         return cls.Config()
+
+    def with_params(self, **values) -> Env:
+        """This env with the :attr:`randomizable` config fields ``values`` replaced.
+
+        The values may be traced (inside ``jit``/``vmap``): this is how one env is stepped
+        with per-world parameters. They are not validated (a traced value cannot be); the
+        caller keeps them in the range the config's validation would accept.
+
+        Raises:
+          ValueError: for a field that is not in :attr:`randomizable`.
+        """
+        bad = sorted(set(values) - set(self.randomizable))
+        if bad:
+            raise ValueError(
+                f"{type(self).__name__} cannot randomise {bad}; randomizable fields: "
+                f"{list(self.randomizable)}"
+            )
+        env = copy.copy(self)
+        env.config = dataclasses.replace(self.config, **values)
+        return env
 
     def _validate_config(self) -> None:
         """Raise ``ValueError`` for inconsistent configurations (override in subclasses)."""

@@ -2,42 +2,60 @@
 
 Usage::
 
-    from jaxloco.envs import brax_env          # restores jax.device_put_* first
     from brax.training.agents.ppo import train as ppo
+    from jaxloco.envs import VHIPBalance, brax_env
 
     env = brax_env.to_brax(VHIPBalance())
-    make_policy, params, _ = ppo.train(
-        env, num_timesteps=..., episode_length=env.episode_length,
-        wrap_env_fn=brax_env.wrap_for_training, ...)
+    with brax_env.training_compat():      # the jax functions brax training calls
+        make_policy, params, _ = ppo.train(
+            env, num_timesteps=..., episode_length=env.episode_length,
+            wrap_env_fn=brax_env.wrap_for_training, ...)
 
 :func:`to_brax` returns a ``brax.envs.Env`` whose states are ``brax.envs.State`` (the same
-fields as :class:`jaxloco.envs.State`). :func:`wrap_for_training` is a drop-in for
-``brax.envs.training.wrap`` that differs in one respect: Brax's ``AutoResetWrapper``
-returns a finished world to *the same* initial state it started from, while
-:class:`FreshAutoResetWrapper` draws a new initial state from the env's own ``reset`` (a
-per-world key chain in ``info["autoreset_key"]``), so PPO sees the whole initial-state
-distribution during training, not just ``num_envs`` fixed samples.
+fields as :class:`jaxloco.envs.State`). Importing this module registers every jaxloco env
+with Brax (``brax.envs.get_environment("jaxloco/VHIPBalance", **overrides)``).
+:func:`wrap_for_training` is a drop-in for ``brax.envs.training.wrap`` that differs in one
+respect: Brax's ``AutoResetWrapper`` returns a finished world to *the same* initial state
+it started from, while :class:`FreshAutoResetWrapper` draws a new initial state from the
+env's own ``reset`` (a per-world key chain in ``info["autoreset_key"]``), so PPO sees the
+whole initial-state distribution during training, not just ``num_envs`` fixed samples.
+Its ``randomization_fn`` gives every world its own values of the env's ``randomizable``
+config fields (domain randomisation, :class:`RandomizedVmapWrapper`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+import brax.envs as _brax_envs
 import jax
 import jax.numpy as jnp
+from brax.envs import base as _brax_base
+from brax.envs.wrappers import training as _brax_training
 
-from . import _brax_compat
+from ._brax_compat import device_put_functions
+from .base import Env, State
+from .registry import ENV_NAMES, make
 
-_brax_compat.ensure_device_put()  # before anything imports brax.training
-
-from brax.envs import base as _brax_base  # noqa: E402
-from brax.envs.wrappers import training as _brax_training  # noqa: E402
-
-from .base import Env, State  # noqa: E402
-
-__all__ = ["BraxEnv", "FreshAutoResetWrapper", "to_brax", "wrap_for_training"]
+__all__ = [
+    "BraxEnv",
+    "FreshAutoResetWrapper",
+    "RandomizedVmapWrapper",
+    "brax_name",
+    "register_brax",
+    "to_brax",
+    "training_compat",
+    "wrap_for_training",
+]
 
 _WRAPPER_KEYS = frozenset(
     {"steps", "truncation", "episode_done", "episode_metrics", "autoreset_key", "eval_metrics"}
 )
+
+#: ``with training_compat(): ppo.train(...)``: brax 0.14.2's training needs
+#: ``jax.device_put_replicated``/``device_put_sharded`` (gone from jax 0.10); they exist
+#: within the block only (:mod:`jaxloco.envs._brax_compat`).
+training_compat = device_put_functions
 
 
 def _to_brax_state(s: State) -> _brax_base.State:
@@ -96,6 +114,85 @@ def to_brax(env: Env) -> BraxEnv:
     return BraxEnv(env)
 
 
+def brax_name(name: str) -> str:
+    """The Brax registry name of jaxloco env ``name``: ``"jaxloco/<name>"``."""
+    return f"jaxloco/{name}"
+
+
+def _factory(name: str) -> Callable[..., BraxEnv]:
+    def build(**overrides) -> BraxEnv:
+        return BraxEnv(make(name, **overrides))
+
+    build.__name__ = name
+    return build
+
+
+def register_brax() -> list[str]:
+    """Register every jaxloco env with ``brax.envs`` (idempotent); returns the names.
+
+    ``brax.envs.get_environment(brax_name(name), **overrides)`` then builds the
+    :class:`BraxEnv` of ``make(name, **overrides)``.
+    """
+    names = []
+    for name in ENV_NAMES:
+        _brax_envs.register_environment(brax_name(name), _factory(name))
+        names.append(brax_name(name))
+    return names
+
+
+register_brax()
+
+
+class RandomizedVmapWrapper(_brax_base.Wrapper):
+    """Brax's ``VmapWrapper`` with per-world config values (domain randomisation).
+
+    World ``i`` is stepped by ``env.with_params(**{k: v[i] for k, v in values.items()})``
+    for its whole life (resets included), as Brax's ``DomainRandomizationVmapWrapper``
+    keeps world ``i``'s ``System``.
+
+    Args:
+      env: a :class:`BraxEnv`.
+      values: ``{field: array (n_worlds, ...)}`` for fields in the env's ``randomizable``.
+    """
+
+    def __init__(self, env: BraxEnv, values: dict[str, jax.Array]):
+        super().__init__(env)
+        base = env.jaxloco_env
+        if not isinstance(values, dict) or not values:
+            raise ValueError(f"randomization_fn must return a non-empty dict; got {values!r}")
+        base.with_params(**values)  # rejects fields that are not randomizable
+        values = {k: jnp.asarray(v) for k, v in values.items()}
+        sizes = {v.shape[0] if v.ndim else None for v in values.values()}
+        if len(sizes) != 1 or None in sizes:
+            raise ValueError(
+                "randomization_fn must return arrays with one leading world axis; got "
+                f"shapes { {k: tuple(v.shape) for k, v in values.items()} }"
+            )
+        self._base = base
+        self.values = values
+        self.n_worlds = sizes.pop()
+
+    def _check(self, n: int) -> None:
+        if n != self.n_worlds:
+            raise ValueError(f"{n} worlds, but randomization_fn gave {self.n_worlds}")
+
+    def reset(self, rng: jax.Array) -> _brax_base.State:
+        self._check(rng.shape[0])
+
+        def one(values, key):
+            return _to_brax_state(self._base.with_params(**values).reset(key))
+
+        return jax.vmap(one)(self.values, rng)
+
+    def step(self, state: _brax_base.State, action: jax.Array) -> _brax_base.State:
+        self._check(action.shape[0])
+
+        def one(values, s, a):
+            return _to_brax_state(self._base.with_params(**values).step(_to_jaxloco_state(s), a))
+
+        return jax.vmap(one)(self.values, state, action)
+
+
 class FreshAutoResetWrapper(_brax_base.Wrapper):
     """Auto-reset finished worlds to a freshly sampled initial state.
 
@@ -145,21 +242,34 @@ def wrap_for_training(
     env,
     episode_length: int = 1000,
     action_repeat: int = 1,
-    randomization_fn=None,
+    randomization_fn: Callable | None = None,
 ):
     """Drop-in for ``brax.envs.training.wrap`` (``ppo.train(..., wrap_env_fn=...)``).
 
-    ``VmapWrapper`` -> ``EpisodeWrapper`` (truncation at ``episode_length``) ->
-    :class:`FreshAutoResetWrapper`. ``env`` may be a jaxloco env or a :class:`BraxEnv`.
+    ``VmapWrapper`` (or :class:`RandomizedVmapWrapper`) -> ``EpisodeWrapper`` (truncation
+    at ``episode_length``) -> :class:`FreshAutoResetWrapper`.
+
+    Args:
+      env: a jaxloco env or a :class:`BraxEnv`.
+      episode_length: truncation in steps.
+      action_repeat: as Brax's.
+      randomization_fn: ``None``, or ``params -> {field: array (n_worlds, ...)}`` with
+        ``params`` the env's current ``{field: value}`` of its ``randomizable`` fields. Brax's
+        ``ppo.train(..., randomization_fn=f)`` calls ``f(params, rng=keys)`` with one key
+        per world, as it does for a Brax ``System``.
 
     Raises:
-      ValueError: if ``randomization_fn`` is given (domain randomisation of a Brax
-        ``System`` does not apply to these envs; randomise through the config instead).
+      ValueError: if the env has no such field, or the values lack a common world axis.
     """
-    if randomization_fn is not None:
-        raise ValueError("randomization_fn is not supported by jaxloco envs")
     if isinstance(env, Env):
         env = to_brax(env)
-    vmapped = _brax_training.VmapWrapper(env)
+    if randomization_fn is None:
+        vmapped = _brax_training.VmapWrapper(env)
+    else:
+        base = env.jaxloco_env
+        params = {k: getattr(base.config, k) for k in base.randomizable}
+        if not params:
+            raise ValueError(f"{type(base).__name__} has no randomizable config fields")
+        vmapped = RandomizedVmapWrapper(env, randomization_fn(params))
     episodic = _brax_training.EpisodeWrapper(vmapped, episode_length, action_repeat)
     return FreshAutoResetWrapper(episodic, vmapped)

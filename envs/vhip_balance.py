@@ -10,11 +10,17 @@ region of attraction of the clipped controller (4.22), i.e. ``c_x cd_x < 0`` (4.
 ``c_z,crit(x0) > 0`` (4.7) -- by Lemma 1 also the set of all states from which balance is
 possible -- so a learner's success can be compared with the analytic optimum
 (:meth:`VHIPBalance.clipped_action`).
+
+``observation="features"`` observes mirror-folded, scaled functions of the state
+(:meth:`VHIPBalance.features`) in place of the raw state: the ICP offset, the variables
+``a = cd_x / c_x`` and ``b = cd_z - a c_z`` of (4.21), and ``tanh``-magnified near-goal
+errors, which resolve the 1 cm / 5 cm/s success test a policy is scored on.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -24,7 +30,10 @@ from jaxloco import vhip
 
 from .base import Env, State
 
-__all__ = ["VHIPBalance", "VHIPBalanceConfig"]
+__all__ = ["OBSERVATIONS", "VHIPBalance", "VHIPBalanceConfig"]
+
+OBSERVATIONS = ("state", "features")
+_A_CLIP = 15.0  # |a| bound of the a = cd_x / c_x feature [1/s]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +70,17 @@ class VHIPBalanceConfig:
       fall_penalty: reward subtracted on termination.
       balance_tolerance: ``(c_x, c_z - z_f, cd_x, cd_z)`` bounds of ``metrics["balanced"]``
         (defaults: :data:`jaxloco.vhip.DEFAULT_TOLERANCE`, 1 cm and 5 cm/s).
+      observation: ``"state"`` (``(c_x, c_z, cd_x, cd_z, z_f)``) or ``"features"``
+        (:meth:`VHIPBalance.features`, 13 values).
+      feature_a_eps: smoothing length of the ``a = cd_x / c_x`` feature,
+        ``cd_x c_x / (c_x^2 + eps^2)`` [m]. ``a`` obeys ``da/dt = u - a^2`` whatever ``c_x``
+        is, so it is what a policy stabilises on the final approach, where ``|c_x|`` is
+        millimetres; a larger length would erase it there.
+      feature_fine_scale: scales of the ``tanh`` near-goal features of ``|c_x|``, the ICP
+        offset, ``cd_x``, ``c_z - z_f`` and ``cd_z`` [m, m/s].
+      feature_relative_icp_scale: scale of ``tanh((1 + a / omega) / s)``, ``omega =
+        sqrt(g / z_f)``: the ICP offset relative to ``c_x`` (``xi / c_x``), which stays
+        visible at millimetre ``c_x`` where the absolute offset vanishes.
     """
 
     g: float = 9.81
@@ -91,12 +111,17 @@ class VHIPBalanceConfig:
         vhip.DEFAULT_TOLERANCE.cd_x,
         vhip.DEFAULT_TOLERANCE.cd_z,
     )
+    observation: str = "state"
+    feature_a_eps: float = 1e-5
+    feature_fine_scale: tuple[float, float, float, float, float] = (0.01, 0.01, 0.05, 0.01, 0.05)
+    feature_relative_icp_scale: float = 0.1
 
 
 class VHIPBalance(Env):
     """The variable-height pendulum from a sampled initial state (thesis ch. 4).
 
-    Observation ``(5,)``: ``(c_x, c_z, cd_x, cd_z, z_f)``. Action ``(1,)`` in ``[-1, 1]``:
+    Observation ``(5,)``: ``(c_x, c_z, cd_x, cd_z, z_f)``, or ``(13,)`` with
+    ``observation="features"`` (:meth:`features`). Action ``(1,)`` in ``[-1, 1]``:
     the leg-force multiplier ``u`` (see :class:`VHIPBalanceConfig.u_max`). Reward:
     ``alive + sum_k exp(-(|c_x| + h |c_z - z_f|) / s_p,k - (|cd_x| + h |cd_z|) / s_v,k)
     - w ((u - g / z_f) / u_max)^2`` (a coarse and a fine kernel), minus ``fall_penalty``
@@ -106,10 +131,12 @@ class VHIPBalance(Env):
     ``info``: ``rng``; ``capturable`` (1.0 iff ``x0`` is in the ROA (4.5) & (4.7) of the
     clipped controller); ``x0``. ``metrics``: ``balanced`` (the state is at the fixed point
     within ``balance_tolerance``), ``fell``, ``u``, ``invalid_action``.
-    ``pipeline_state`` is the state ``x`` ``(4,)``.
+    ``pipeline_state`` is the state ``x`` ``(4,)``. :attr:`randomizable` config fields may
+    be per-world arrays (:meth:`~jaxloco.envs.Env.with_params`, domain randomisation).
     """
 
     Config = VHIPBalanceConfig
+    randomizable: ClassVar[tuple[str, ...]] = ("g", "z_f", "u_max")
 
     def _validate_config(self) -> None:
         super()._validate_config()
@@ -140,10 +167,18 @@ class VHIPBalance(Env):
             )
         if not c.c_z_range[0] > 0:
             raise ValueError(f"c_z_range must be positive; got {c.c_z_range!r}")
+        if c.observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}; got {c.observation!r}")
+        scales = (c.feature_a_eps, c.feature_relative_icp_scale, *c.feature_fine_scale)
+        if len(c.feature_fine_scale) != 5 or not all(float(v) > 0 for v in scales):
+            raise ValueError(
+                "feature_a_eps, feature_relative_icp_scale and the 5 feature_fine_scale "
+                f"values must be > 0; got {scales!r}"
+            )
 
     @property
     def observation_size(self) -> int:
-        return 5
+        return 13 if self.config.observation == "features" else 5
 
     @property
     def action_size(self) -> int:
@@ -156,9 +191,9 @@ class VHIPBalance(Env):
 
     # ---------------------------------------------------------------- action mapping
     @property
-    def u_equilibrium(self) -> float:
+    def u_equilibrium(self) -> float | jax.Array:
         """``g / z_f``, the force multiplier that holds the fixed point."""
-        return float(self.config.g / self.config.z_f)
+        return self.config.g / self.config.z_f
 
     def action_to_u(self, action: jax.Array) -> jax.Array:
         """Map a normalised action ``(..., 1)`` in ``[-1, 1]`` to ``u (...)`` in ``[0, u_max]``."""
@@ -194,7 +229,43 @@ class VHIPBalance(Env):
 
         return lax.scan(rk4, x, None, length=int(self.config.n_substeps))[0]
 
+    def features(self, x: jax.Array) -> jax.Array:
+        """The ``"features"`` observation ``(13,)`` of one state ``x (4,)``.
+
+        Mirror-folded (``side = sign(c_x)``, so ``x`` and its mirror image give the same
+        features), scaled: ``side c_x / 0.2``, ``side cd_x``, ``(c_z - z_f) / 0.1``,
+        ``cd_z / 0.5``, ``side xi / 0.1`` with the ICP offset ``xi = c_x + cd_x sqrt(c_z / g)``
+        (2.15), ``a / 5`` and ``b / 5`` with the smoothed, clipped ``a = cd_x / c_x`` and
+        ``b = cd_z - a c_z`` of (4.21); then ``tanh`` of the near-goal errors ``side c_x``,
+        ``side xi``, ``side cd_x``, ``c_z - z_f``, ``cd_z`` over ``feature_fine_scale``; and
+        ``tanh((1 + a / omega) / feature_relative_icp_scale)``, ``omega = sqrt(g / z_f)``.
+        """
+        c = self.config
+        c_x, c_z, cd_x, cd_z = x[0], x[1], x[2], x[3]
+        side = jnp.where(c_x < 0, -1.0, 1.0)
+        icp = c_x + cd_x * jnp.sqrt(jnp.maximum(c_z, 0.05) / c.g)
+        a = jnp.clip(cd_x * c_x / (c_x**2 + c.feature_a_eps**2), -_A_CLIP, _A_CLIP)
+        b = cd_z - a * c_z
+        coarse = jnp.stack(
+            [
+                side * c_x / 0.2,
+                side * cd_x / 1.0,
+                (c_z - c.z_f) / 0.1,
+                cd_z / 0.5,
+                side * icp / 0.1,
+                a / 5.0,
+                b / 5.0,
+            ]
+        )
+        errors = jnp.stack([side * c_x, side * icp, side * cd_x, c_z - c.z_f, cd_z])
+        fine = jnp.tanh(errors / jnp.asarray(c.feature_fine_scale, x.dtype))
+        rel = 1.0 + a / jnp.sqrt(c.g / c.z_f)
+        relative = jnp.tanh(rel / c.feature_relative_icp_scale)[None]
+        return jnp.concatenate([coarse, fine, relative]).astype(x.dtype)
+
     def _obs(self, x: jax.Array) -> jax.Array:
+        if self.config.observation == "features":
+            return self.features(x)
         return jnp.concatenate([x, jnp.full((1,), self.config.z_f, x.dtype)])
 
     def _terminated(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -2,7 +2,7 @@
 
 Usage::
 
-    .venv/bin/python experiments/train_atlas_ppo.py --out experiments/results/train_atlas.json
+    python experiments/train_atlas_ppo.py   # -> experiments/results/train_atlas_ppo/<device>.json
 
 On GPU the defaults are a short real run (2048 envs, up to 4 M env steps, deterministic
 evaluations) bounded by ``--budget-s`` (default 170 s including compilation); on CPU a small
@@ -12,7 +12,9 @@ here) and records the *training* episodes instead (Brax's ``log_training_metrics
 return and length of the last 100 finished training episodes, stochastic policy). Training
 stops after the epoch at which the next epoch would no longer fit the budget. The JSON is
 rewritten after every epoch (reward curves, env steps/s with and without compilation, Brax's
-own steps/s); the PNG at the end.
+own steps/s); the PNG and the final policy (``<out>_policy/``,
+:func:`jaxloco.envs.save_policy`; load it with :func:`jaxloco.envs.load_policy`, score it with
+:func:`jaxloco.envs.evaluate_policy`) at the end.
 """
 
 from __future__ import annotations
@@ -21,14 +23,25 @@ import argparse
 import dataclasses
 import functools
 import json
+import re
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
-from jaxloco.envs import AtlasBalance, brax_env
+from jaxloco.envs import AtlasBalance, brax_env, save_policy
 
 from jaxloco._runinfo import run_info
+from jaxloco.commands._common import write_json
+
+
+def device_label() -> str:
+    """``cpu``, or the accelerator's model (``h100``, ``h200``, ...): the result file's name."""
+    if jax.default_backend() == "cpu":
+        return "cpu"
+    kind = jax.devices()[0].device_kind.lower()
+    found = re.search(r"\b([a-z]\d{2,4})\b", kind)
+    return found.group(1) if found else re.sub(r"[^a-z0-9]+", "_", kind).strip("_")
 
 
 class _BudgetReached(Exception):
@@ -37,7 +50,11 @@ class _BudgetReached(Exception):
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--out", default="experiments/results/train_atlas.json")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="result JSON (default: experiments/results/train_atlas_ppo/<device>.json)",
+    )
     p.add_argument("--timesteps", type=int, default=None)
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--episode-length", type=int, default=None)
@@ -107,7 +124,7 @@ def main(argv=None) -> int:
         seed=args.seed,
     )
     hidden = (128, 128, 128) if gpu else (64, 64)
-    out = Path(args.out)
+    out = Path(args.out or f"experiments/results/train_atlas_ppo/{device_label()}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     doc = {
         "experiment": "train_atlas_ppo",
@@ -143,9 +160,7 @@ def main(argv=None) -> int:
             if doc["env_steps_per_s_after_first_eval"]
             else None
         )
-        tmp = out.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(doc, indent=2))
-        tmp.replace(out)
+        write_json(out, doc)
 
     def progress(step, metrics):
         if "episode/sum_reward" in metrics:
@@ -188,22 +203,35 @@ def main(argv=None) -> int:
         if len(curve) >= n_first and wall + interval > budget_s:
             raise _BudgetReached
 
+    network = {"policy_hidden_layer_sizes": list(hidden), "value_hidden_layer_sizes": list(hidden)}
     factory = functools.partial(
         ppo_networks.make_ppo_networks,
         policy_hidden_layer_sizes=hidden,
         value_hidden_layer_sizes=hidden,
     )
+    latest = {}
+
+    def keep_params(step, make_policy, params):
+        latest["params"] = jax.tree.map(np.asarray, params)
+
     try:
-        ppo.train(
-            brax_env.to_brax(env),
-            episode_length=env.episode_length,
-            wrap_env_fn=brax_env.wrap_for_training,
-            network_factory=factory,
-            progress_fn=progress,
-            **kwargs,
-        )
+        with brax_env.training_compat():
+            _, params, _ = ppo.train(
+                brax_env.to_brax(env),
+                episode_length=env.episode_length,
+                wrap_env_fn=brax_env.wrap_for_training,
+                network_factory=factory,
+                progress_fn=progress,
+                policy_params_fn=keep_params,
+                **kwargs,
+            )
+        latest["params"] = params
     except _BudgetReached:
         doc["stopped_by_budget"] = True
+    if "params" in latest:
+        policy_dir = out.with_name(out.stem + "_policy")
+        save_policy(policy_dir, latest["params"], env, network)
+        doc["policy"] = str(policy_dir)
     summarize()
     _plot(out.with_suffix(".png"), doc)
     keys = ("wall_s_including_compile", "env_steps", "env_steps_per_s_after_first_eval")

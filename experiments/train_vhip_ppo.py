@@ -8,11 +8,13 @@ outside it. Success: the episode reaches its 3 s horizon without terminating and
 fixed point within the env's ``balance_tolerance`` (strict, 1 cm / 5 cm/s) or a loose
 tolerance (5 cm / 20 cm/s).
 
-The policy is trained on :class:`PolicyEnv`, the env seen through training-only choices
-(:class:`TrainingTask`; the env's dynamics, termination and ``metrics`` are unchanged):
-mirror-folded, scaled observation features (ICP offset, ``a = cd_x / c_x`` and ``b`` of
-(4.21), tanh-magnified near-goal errors, the scale-free relative ICP offset ``xi / c_x``), a
-dense bounded reward (alive bonus + a coarse ICP/height kernel + a fine kernel at the fixed
+The policy observes the env's own ``observation="features"`` (mirror-folded, scaled
+functions of the state: ICP offset, ``a = cd_x / c_x`` and ``b`` of (4.21), tanh-magnified
+near-goal errors, the scale-free relative ICP offset ``xi / c_x``;
+:meth:`jaxloco.envs.VHIPBalance.features`) and is trained on :class:`PolicyEnv`, the env
+seen through training-only choices (:class:`TrainingTask`; the env's observation, dynamics,
+termination and ``metrics`` are unchanged): a dense bounded reward (alive bonus + a coarse
+ICP/height kernel + a fine kernel at the fixed
 point + a bonus per balanced step - effort) plus a potential-based shaping term
 ``gamma Phi(x') - Phi(x)`` with the Lyapunov-like ``Phi ~ -w log |x - x_eq|``, training
 episodes that start inside the capturable set (rejection sampling from the env's sampler)
@@ -33,15 +35,19 @@ mean / std / min / max over the seeds. ``--budget-s`` bounds the training wall c
 
 Usage::
 
-    .venv/bin/python experiments/train_vhip_ppo.py --out experiments/results/train_vhip_ppo.json
-    .venv/bin/python experiments/train_vhip_ppo.py --quick    # a ~1 minute smoke run
-    # GPU (bigger batch, 30 M steps per seed):
-    .venv/bin/python experiments/train_vhip_ppo.py --seeds 0 1 2 \\
-        --out experiments/results/train_vhip_ppo_gpu.json
+    # -> experiments/results/train_vhip_ppo/<device>.json (+ .png, <device>_policies/)
+    python experiments/train_vhip_ppo.py
+    python experiments/train_vhip_ppo.py --quick    # a small run (minutes on a CPU)
+    python experiments/train_vhip_ppo.py \\
+        --evaluate experiments/results/train_vhip_ppo/cpu_policies/seed0
+    # GPU: bigger batch, 30 M steps per seed, seeds 0-2, within --budget-s
 
-Writes the JSON (after every seed), ``<out>.png`` (validation learning curves of every seed,
-strict and loose, and success maps of seed 0 on the thesis's Fig. 4-6 slice
-``c_z0 = z_f``, ``cd_z0 = 0``) and ``<out>_params.pkl`` (final and best parameters per seed).
+Writes ``<out>.json`` (strict JSON, after every seed), ``<out>.png`` (validation learning
+curves of every seed, strict and loose, and success maps of seed 0 on the thesis's Fig. 4-6
+slice ``c_z0 = z_f``, ``cd_z0 = 0``) and ``<out>_policies/seed<k>/`` (the best-on-validation
+policy of each seed, :func:`jaxloco.envs.save_policy`: orbax parameters and ``policy.json``).
+``--evaluate PATH`` loads such a policy (:func:`jaxloco.envs.load_policy`) and prints its
+test-set success rates next to the clipped controller's (JSON), training nothing.
 """
 
 from __future__ import annotations
@@ -51,7 +57,7 @@ import dataclasses
 import functools
 import json
 import math
-import pickle
+import re
 import sys
 import time
 from pathlib import Path
@@ -59,12 +65,19 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxloco.envs import VHIPBalance, brax_env
-from jaxloco.envs.base import Env, State
-from jaxloco.envs.vhip_balance import VHIPBalanceConfig
+from jaxloco.envs import (
+    Env,
+    State,
+    VHIPBalance,
+    VHIPBalanceConfig,
+    brax_env,
+    load_policy,
+    save_policy,
+)
 
 from jaxloco import vhip
 from jaxloco._runinfo import run_info
+from jaxloco.commands._common import write_json
 
 LOOSE_TOLERANCE = vhip.BalanceTolerance(c_x=0.05, c_z=0.05, cd_x=0.2, cd_z=0.2)
 
@@ -74,24 +87,6 @@ class TrainingTask:
     """Training-only choices layered on :class:`VHIPBalance` (the env itself is unchanged).
 
     Attributes:
-      features: observe mirror-folded, scaled features (see :meth:`PolicyEnv.features`)
-        instead of the env's raw ``(c_x, c_z, cd_x, cd_z, z_f)``.
-      fine_features: also observe ``tanh`` of the near-goal errors ``|c_x|``, the ICP
-        offset, ``cd_x``, ``c_z - z_f`` and ``cd_z`` divided by ``fine_feature_scale``
-        (centimetres, cm/s): the strict success test resolves 1 cm / 5 cm/s, which the
-        normalised coarse features (scale ~ 0.2 m) squeeze into a few hundredths.
-      relative_icp_feature: also observe ``tanh((1 + a / omega) / relative_icp_scale)``,
-        ``omega = sqrt(g / z_f)``: the ICP offset relative to ``c_x`` (``xi / c_x``), the
-        scale-free measure of over- or undershooting the foot. The absolute ICP offset (and
-        its 1 cm ``tanh`` feature) vanishes at millimetre ``c_x``: there the earlier policies
-        gave the same ``u`` for ratio errors of -10 %, 0 and +10 % and lost the fixed point
-        they had reached (docs/envs.md).
-      relative_icp_scale: its scale (a fraction of ``omega``).
-      a_eps: smoothing length of the ``a = cd_x / c_x`` feature, ``cd_x c_x / (c_x^2 + eps^2)``
-        [m]. ``a`` obeys ``da/dt = u - a^2`` whatever ``c_x`` is, so it is the variable the
-        policy must stabilise on the final approach, where ``|c_x|`` is millimetres; a
-        smoothing length of 5 mm (the first version) erased it exactly there and the
-        policies drifted off the fixed point in the last second.
       log_u_scale: ``k`` of the action map ``u = (g / c_z) exp(k a)`` (positive by
         construction, ``a = 0`` holds the current height); ``0`` keeps the env's own map.
       action_map: ``"env"`` keeps the env's piecewise-linear map (``-1 -> 0``,
@@ -149,12 +144,6 @@ class TrainingTask:
         strict, 93 % alive; docs/envs.md).
     """
 
-    features: bool = True
-    fine_features: bool = True
-    fine_feature_scale: tuple[float, float, float, float, float] = (0.01, 0.01, 0.05, 0.01, 0.05)
-    relative_icp_feature: bool = True
-    relative_icp_scale: float = 0.1
-    a_eps: float = 1e-5
     log_u_scale: float = 0.0
     action_map: str = "env"
     alive_bonus: float = 1.0
@@ -179,15 +168,12 @@ class TrainingTask:
     viable_box: tuple[float, float] = (5e-3, 2e-2)
 
 
-A_CLIP = 15.0  # |a| bound of the a = cd_x / c_x feature [1/s]
-
-
 class PolicyEnv(Env):
-    """:class:`VHIPBalance` seen through the training task's observation, action and reward.
+    """:class:`VHIPBalance` seen through the training task's action and reward.
 
-    Dynamics, termination, ``metrics`` and ``info`` are the wrapped env's; ``pipeline_state``
-    is its state ``x``. ``train=False`` keeps the env's own initial-state sampler (used for
-    evaluation), ``train=True`` applies ``capturable_only``.
+    Observation, dynamics, termination, ``metrics`` and ``info`` are the wrapped env's;
+    ``pipeline_state`` is its state ``x``. ``train=False`` keeps the env's own initial-state
+    sampler (used for evaluation), ``train=True`` applies ``capturable_only``.
     """
 
     Config = VHIPBalanceConfig
@@ -198,46 +184,11 @@ class PolicyEnv(Env):
 
     @property
     def observation_size(self) -> int:
-        if not self.task.features:
-            return self.base.observation_size
-        return 7 + 5 * self.task.fine_features + self.task.relative_icp_feature
+        return self.base.observation_size
 
     @property
     def action_size(self) -> int:
         return 1
-
-    def features(self, x: jax.Array) -> jax.Array:
-        """Mirror-folded (``c_x -> |c_x|``), scaled features of ``x``: ``c_x``, ``cd_x``,
-        ``c_z - z_f``, ``cd_z``, the ICP offset, and a smoothed, clipped ``a = cd_x / c_x`` and
-        ``b = cd_z - a c_z`` (the variables of (4.21)); with ``fine_features`` also the
-        ``tanh``-magnified near-goal errors (see :class:`TrainingTask`)."""
-        c = self.config
-        c_x, c_z, cd_x, cd_z = x[0], x[1], x[2], x[3]
-        side = jnp.where(c_x < 0, -1.0, 1.0)
-        icp = c_x + cd_x * jnp.sqrt(jnp.maximum(c_z, 0.05) / c.g)
-        a = jnp.clip(cd_x * c_x / (c_x**2 + self.task.a_eps**2), -A_CLIP, A_CLIP)
-        b = cd_z - a * c_z
-        coarse = [
-            side * c_x / 0.2,
-            side * cd_x / 1.0,
-            (c_z - c.z_f) / 0.1,
-            cd_z / 0.5,
-            side * icp / 0.1,
-            a / 5.0,
-            b / 5.0,
-        ]
-        out = [jnp.stack(coarse)]
-        if self.task.fine_features:
-            errors = jnp.stack([side * c_x, side * icp, side * cd_x, c_z - c.z_f, cd_z])
-            out.append(jnp.tanh(errors / jnp.asarray(self.task.fine_feature_scale, x.dtype)))
-        if self.task.relative_icp_feature:
-            rel = 1.0 + a / (c.g / c.z_f) ** 0.5
-            out.append(jnp.tanh(rel / self.task.relative_icp_scale)[None])
-        return jnp.concatenate(out)
-
-    def _obs(self, state: State) -> jax.Array:
-        x = state.pipeline_state
-        return self.features(x) if self.task.features else state.obs
 
     def env_action(self, x: jax.Array, action: jax.Array) -> jax.Array:
         """The wrapped env's normalised action for the policy's action ``(1,)``."""
@@ -295,11 +246,10 @@ class PolicyEnv(Env):
             s = self.base.reset_to(x0, rng)
         else:
             s = self.base.reset(rng)
-        return s.replace(obs=self._obs(s))
+        return s
 
     def reset_to(self, x0, rng=None) -> State:
-        s = self.base.reset_to(x0, rng)
-        return s.replace(obs=self._obs(s))
+        return self.base.reset_to(x0, rng)
 
     def _shaped_reward(self, x: jax.Array, u: jax.Array, balanced: jax.Array) -> jax.Array:
         c, t = self.config, self.task
@@ -343,7 +293,7 @@ class PolicyEnv(Env):
             phi_new = jnp.where(newly_done, 0.0, self.potential(s.pipeline_state))
             r = r + self.task.potential_discount * phi_new - self.potential(x)
         r = jnp.where(was_done, 0.0, r - self.task.fall_penalty * newly_done)
-        return s.replace(obs=self._obs(s), reward=r.astype(s.reward.dtype))
+        return s.replace(reward=r.astype(s.reward.dtype))
 
 
 class AnnealedLR(float):
@@ -436,15 +386,22 @@ def rollout(env: VHIPBalance, policy, state0):
 
 
 def learned_policy(penv: PolicyEnv, inference):
-    """A batched policy on the *base* env's states: features -> network -> env action."""
+    """A batched policy on the *base* env's states: observation -> network -> env action."""
     key = jax.random.PRNGKey(0)
 
     def policy(s):
-        x = s.pipeline_state
-        obs = jax.vmap(penv.features)(x) if penv.task.features else s.obs
-        return jax.vmap(penv.env_action)(x, inference(obs, key)[0])
+        return jax.vmap(penv.env_action)(s.pipeline_state, inference(s.obs, key)[0])
 
     return policy
+
+
+def loaded_policy(policy):
+    """A batched policy on the env's states from a :func:`jaxloco.envs.load_policy` policy."""
+
+    def act(s):
+        return policy(s.obs)
+
+    return act
 
 
 def success(env: VHIPBalance, final, tolerance) -> np.ndarray:
@@ -510,7 +467,11 @@ def slice_states(env: VHIPBalance, n: int):
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--out", default="experiments/results/train_vhip_ppo.json")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="result JSON (default: experiments/results/train_vhip_ppo/<device>.json)",
+    )
     p.add_argument("--quick", action="store_true", help="tiny run (smoke test)")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="training seeds")
     p.add_argument("--timesteps", type=int, default=None)
@@ -566,9 +527,35 @@ def _parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="TrainingTask override (repeatable), e.g. --task fine_features=false",
+        help="TrainingTask override (repeatable), e.g. --task near_goal_fraction=0.2",
+    )
+    p.add_argument(
+        "--evaluate",
+        metavar="POLICY",
+        default=None,
+        help="evaluate a saved policy folder on the test set (prints JSON) and exit",
     )
     return p
+
+
+def device_label() -> str:
+    """``cpu``, or the accelerator's model (``h100``, ``h200``, ...): the result file's name."""
+    if jax.default_backend() == "cpu":
+        return "cpu"
+    kind = jax.devices()[0].device_kind.lower()
+    found = re.search(r"\b([a-z]\d{2,4})\b", kind)
+    return found.group(1) if found else re.sub(r"[^a-z0-9]+", "_", kind).strip("_")
+
+
+def _network_args(args) -> dict:
+    hidden = [int(h) for h in args.hidden.split(",")]
+    return {
+        "policy_hidden_layer_sizes": hidden,
+        "value_hidden_layer_sizes": hidden,
+        "distribution_type": args.distribution,
+        "noise_std_type": "log",
+        "init_noise_std": args.init_noise_std,
+    }
 
 
 def _defaults(args, gpu: bool) -> None:
@@ -682,26 +669,23 @@ def train_one(args, seed, env, task, states_val, states_test, budget_s=None) -> 
                 raise _BudgetReached
 
     kwargs = _ppo_kwargs(args, seed)
-    hidden = tuple(int(h) for h in args.hidden.split(","))
+    network = _network_args(args)
     network_factory = functools.partial(
         ppo_networks.make_ppo_networks,
-        policy_hidden_layer_sizes=hidden,
-        value_hidden_layer_sizes=hidden,
-        distribution_type=args.distribution,
-        noise_std_type="log",
-        init_noise_std=args.init_noise_std,
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in network.items()},
     )
     try:
-        make_policy, params, _ = ppo.train(
-            brax_env.to_brax(train_env),
-            episode_length=env.episode_length,
-            wrap_env_fn=brax_env.wrap_for_training,
-            eval_env=brax_env.to_brax(eval_env),
-            progress_fn=progress,
-            policy_params_fn=policy_params_fn,
-            network_factory=network_factory,
-            **kwargs,
-        )
+        with brax_env.training_compat():
+            make_policy, params, _ = ppo.train(
+                brax_env.to_brax(train_env),
+                episode_length=env.episode_length,
+                wrap_env_fn=brax_env.wrap_for_training,
+                eval_env=brax_env.to_brax(eval_env),
+                progress_fn=progress,
+                policy_params_fn=policy_params_fn,
+                network_factory=network_factory,
+                **kwargs,
+            )
         stopped, env_steps = False, args.timesteps
     except _BudgetReached:
         make_policy, params = latest["make_policy"], latest["params"]
@@ -730,16 +714,36 @@ def train_one(args, seed, env, task, states_val, states_test, budget_s=None) -> 
     }
 
 
+def evaluate_saved(path: str, n_test: int) -> dict:
+    """Test-set success rates of a saved policy and of the clipped controller, on the env
+    the policy file names (its own observation)."""
+    policy = load_policy(path)
+    env = policy.make_env()
+    if not isinstance(env, VHIPBalance):
+        raise ValueError(f"{path}: a {policy.env_name} policy, not a VHIPBalance one")
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(10_000), n_test))
+    results = evaluate(
+        env, {"policy": loaded_policy(policy), "clipped_controller": env.clipped_action}, states
+    )
+    return {"policy_path": str(path), "test_set": {"key": 10_000, "n_states": n_test}, **results}
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     gpu = jax.default_backend() == "gpu"
     _defaults(args, gpu)
+    if args.evaluate is not None:
+        print(json.dumps(evaluate_saved(args.evaluate, args.n_test), indent=2))
+        return 0
 
-    env = VHIPBalance(**_parse_overrides(args.env))
+    env = VHIPBalance(**({"observation": "features"} | _parse_overrides(args.env)))
     task = TrainingTask(**_parse_overrides(args.task))
     task = dataclasses.replace(task, potential_discount=args.discounting)
-    out = Path(args.out)
+    out = Path(args.out or f"experiments/results/train_vhip_ppo/{device_label()}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
+    policies_dir = out.with_name(out.stem + "_policies")
+    # The saved policy acts on the env itself: only with the env's own action map.
+    save = task.action_map == "env" and task.log_u_scale == 0
 
     # One test set and one (disjoint) validation set for every seed.
     states_test = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(10_000), args.n_test))
@@ -752,6 +756,8 @@ def main(argv=None) -> int:
         **run_info(),
         "env_config": dataclasses.asdict(env.config),
         "training_task": dataclasses.asdict(task),
+        "network": _network_args(args),
+        "policies": str(policies_dir) if save else None,
         "ppo": {
             **_ppo_kwargs(args, seed=None),
             "lr_schedule": args.lr_schedule,
@@ -791,9 +797,11 @@ def main(argv=None) -> int:
                 )
             }
         doc["total_wall_s"] = sum(r["train_wall_s"] for r in runs)
-        out.write_text(json.dumps(doc, indent=2))  # after every seed
-        with open(out.with_name(out.stem + "_params.pkl"), "wb") as f:
-            pickle.dump({r["seed"]: r["_params"] for r in runs}, f)
+        write_json(out, doc)  # after every seed
+        if save:
+            save_policy(
+                policies_dir / f"seed{seed}", run["_params"]["best_val"], env, _network_args(args)
+            )
         print(json.dumps(run["test"], indent=2), flush=True)
 
     grid_states, (c_x, cd_x) = slice_states(env, args.grid)
@@ -817,7 +825,7 @@ def main(argv=None) -> int:
             for name, m in maps.items()
         },
     }
-    out.write_text(json.dumps(doc, indent=2))
+    write_json(out, doc)
     _plot(out.with_suffix(".png"), doc, maps, roa, c_x, cd_x)
     print(json.dumps({k: doc[k] for k in ("summary_ppo_final", "summary_ppo_best_val")}, indent=2))
     return 0

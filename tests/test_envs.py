@@ -457,51 +457,138 @@ def test_lip_random_steps_never_beat_the_label(lip_env, lip_batch):
 
 def test_brax_compat_restores_device_put_functions():
     from jax._src import api
-    from jaxloco.envs import _brax_compat
+    from jaxloco.envs import _brax_compat, brax_env
 
-    source = _brax_compat.ensure_device_put()
-    assert set(source) == {"device_put_replicated", "device_put_sharded"}
-    assert callable(jax.device_put_replicated) and callable(jax.device_put_sharded)
-    devices = jax.local_devices()
-    tree = {"a": jnp.arange(3.0), "b": (jnp.ones((2, 2)), jnp.int32(4))}
-    ours = _brax_compat.device_put_replicated(tree, devices)
-    ref = api.device_put_replicated(tree, devices)
-    for x, y in zip(jax.tree.leaves(ours), jax.tree.leaves(ref), strict=True):
-        assert x.shape == y.shape == (len(devices),) + x.shape[1:]
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    shards = [tree] * len(devices)
-    ours = _brax_compat.device_put_sharded(shards, devices)
-    ref = api.device_put_sharded(shards, devices)
-    for x, y in zip(jax.tree.leaves(ours), jax.tree.leaves(ref), strict=True):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    with pytest.raises(ValueError, match="one shard per device"):
-        _brax_compat.device_put_sharded(shards + shards, devices)
-    # What brax gets is laid out like pmap's own outputs, so brax's pmapped training epoch
-    # is compiled once, not again on its second call (its own outputs).
-    assert _brax_compat.ensure_device_put() == source  # idempotent, wrapped once
-    from brax.training.agents.ppo import train as ppo_train
+    with brax_env.training_compat() as source:
+        assert set(source) == {"device_put_replicated", "device_put_sharded"}
+        assert callable(jax.device_put_replicated) and callable(jax.device_put_sharded)
+        devices = jax.local_devices()
+        tree = {"a": jnp.arange(3.0), "b": (jnp.ones((2, 2)), jnp.int32(4))}
+        ours = _brax_compat.device_put_replicated(tree, devices)
+        ref = api.device_put_replicated(tree, devices)
+        for x, y in zip(jax.tree.leaves(ours), jax.tree.leaves(ref), strict=True):
+            assert x.shape == y.shape == (len(devices),) + x.shape[1:]
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        shards = [tree] * len(devices)
+        ours = _brax_compat.device_put_sharded(shards, devices)
+        ref = api.device_put_sharded(shards, devices)
+        for x, y in zip(jax.tree.leaves(ours), jax.tree.leaves(ref), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        with pytest.raises(ValueError, match="one shard per device"):
+            _brax_compat.device_put_sharded(shards + shards, devices)
+        # What brax gets is laid out like pmap's own outputs, so brax's pmapped training
+        # epoch is compiled once, not again on its second call (its own outputs).
+        assert _brax_compat.ensure_device_put() == source  # idempotent, wrapped once
+        from brax.training.agents.ppo import train as ppo_train
 
-    assert ppo_train._PMAP_AXIS_NAME == _brax_compat.BRAX_PMAP_AXIS_NAME
-    f = jax.pmap(lambda t: jax.tree.map(lambda x: x + 1, t), axis_name=ppo_train._PMAP_AXIS_NAME)
-    replicated = jax.device_put_replicated(tree, devices)
-    out = f(replicated)
-    for x, y in zip(jax.tree.leaves(replicated), jax.tree.leaves(out), strict=True):
-        assert x.sharding == y.sharding
-    from jax._src import monitoring
+        assert ppo_train._PMAP_AXIS_NAME == _brax_compat.BRAX_PMAP_AXIS_NAME
+        f = jax.pmap(
+            lambda t: jax.tree.map(lambda x: x + 1, t), axis_name=ppo_train._PMAP_AXIS_NAME
+        )
+        replicated = jax.device_put_replicated(tree, devices)
+        out = f(replicated)
+        for x, y in zip(jax.tree.leaves(replicated), jax.tree.leaves(out), strict=True):
+            assert x.sharding == y.sharding
+        from jax._src import monitoring
 
-    compiles = []
+        compiles = []
 
-    def listener(event, duration, **kwargs):
-        if event == "/jax/core/compile/backend_compile_duration":
-            compiles.append(duration)
+        def listener(event, duration, **kwargs):
+            if event == "/jax/core/compile/backend_compile_duration":
+                compiles.append(duration)
 
-    monitoring.register_event_duration_secs_listener(listener)
-    try:
-        f(out)
-        f(replicated)
-    finally:
-        monitoring.unregister_event_duration_listener(listener)
-    assert compiles == []
+        monitoring.register_event_duration_secs_listener(listener)
+        try:
+            f(out)
+            f(replicated)
+        finally:
+            monitoring.unregister_event_duration_listener(listener)
+        assert compiles == []
+
+
+_JAX_NAMESPACE_CHECK = """
+import json
+import jax
+names = ("device_put_replicated", "device_put_sharded")
+def state():
+    return [name in vars(jax) for name in names]
+before = state()
+from jaxloco import envs
+from jaxloco.envs import brax_env
+from brax.training.agents.ppo import train
+after_import = state()
+with brax_env.training_compat():
+    inside = [callable(getattr(jax, n, None)) for n in names]
+print(json.dumps({"before": before, "after_import": after_import, "inside": inside,
+                  "after": state()}))
+"""
+
+
+def test_jax_is_patched_only_inside_training_compat():
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", _JAX_NAMESPACE_CHECK], capture_output=True, text=True, timeout=600
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["after_import"] == got["before"] == got["after"]
+    assert got["inside"] == [True, True]
+
+
+def test_envs_are_registered_with_brax():
+    import brax.envs
+    from jaxloco.envs import brax_env
+
+    for name in REDUCED:
+        benv = brax.envs.get_environment(brax_env.brax_name(name), episode_length=7)
+        assert isinstance(benv, brax_env.BraxEnv)
+        assert isinstance(benv.jaxloco_env, envs.get_env_class(name))
+        assert benv.episode_length == 7
+    assert "jaxloco/AtlasBalance" in brax_env.register_brax()
+
+
+def test_randomization_fn_varies_parameters_per_world(vhip_env):
+    """Each world steps with its own g and u_max, equal to an env built with those values."""
+    import functools
+
+    from jaxloco.envs import brax_env
+
+    n = 6
+
+    def randomize(params, rng):
+        k_g, k_u = jax.random.split(rng[0])
+        return {
+            "g": params["g"] * jax.random.uniform(k_g, (rng.shape[0],), minval=0.5, maxval=1.5),
+            "u_max": jax.random.uniform(k_u, (rng.shape[0],), minval=30.0, maxval=90.0),
+        }
+
+    keys = jax.random.split(jax.random.PRNGKey(0), n)
+    wrapped = brax_env.wrap_for_training(
+        vhip_env, episode_length=5, randomization_fn=functools.partial(randomize, rng=keys)
+    )
+    values = randomize({"g": vhip_env.config.g}, keys)
+    assert np.unique(np.asarray(values["g"])).size == n
+    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(1), n))
+    # The same initial states in every world, then one step at full force.
+    x0 = jnp.tile(jnp.array([-0.2, 1.0, 0.5, 0.0]), (n, 1))
+    state = state.replace(pipeline_state=x0)
+    out = jax.jit(wrapped.step)(state, jnp.ones((n, 1)))
+    for i in range(n):
+        g, u_max = float(values["g"][i]), float(values["u_max"][i])
+        ref_env = VHIPBalance(g=g, u_max=u_max)
+        ref = ref_env.step(ref_env.reset_to(x0[i]), jnp.ones(1))
+        np.testing.assert_allclose(out.pipeline_state[i], ref.pipeline_state, rtol=1e-5)
+        np.testing.assert_allclose(out.metrics["u"][i], u_max, rtol=1e-6)
+    assert np.unique(np.asarray(out.pipeline_state[:, 3])).size == n  # cd_z differs per g
+    with pytest.raises(ValueError, match="cannot randomise"):
+        brax_env.wrap_for_training(vhip_env, randomization_fn=lambda p: {"dt": jnp.ones(3)})
+    with pytest.raises(ValueError, match="leading world axis"):
+        brax_env.wrap_for_training(vhip_env, randomization_fn=lambda p: p)
+    with pytest.raises(ValueError, match="no randomizable"):
+        brax_env.wrap_for_training(LIPStepRecovery(), randomization_fn=lambda p: p)
 
 
 def test_brax_training_wrapper_resets_to_fresh_states(vhip_env):
@@ -530,8 +617,6 @@ def test_brax_training_wrapper_resets_to_fresh_states(vhip_env):
     assert not np.asarray(state.done).any()
     assert np.asarray(state.info["steps"]).tolist() == [1] * 8
     assert step._cache_size() == 1
-    with pytest.raises(ValueError, match="randomization_fn"):
-        brax_env.wrap_for_training(benv, randomization_fn=lambda s: s)
 
 
 @pytest.mark.slow
@@ -539,19 +624,20 @@ def test_brax_ppo_trains_on_vhip(vhip_env):
     from brax.training.agents.ppo import train as ppo
     from jaxloco.envs import brax_env
 
-    make_policy, params, metrics = ppo.train(
-        brax_env.to_brax(vhip_env),
-        num_timesteps=20_000,
-        episode_length=vhip_env.episode_length,
-        wrap_env_fn=brax_env.wrap_for_training,
-        num_envs=32,
-        batch_size=32,
-        num_minibatches=4,
-        unroll_length=10,
-        num_evals=2,
-        num_eval_envs=16,
-        seed=0,
-    )
+    with brax_env.training_compat():
+        make_policy, params, metrics = ppo.train(
+            brax_env.to_brax(vhip_env),
+            num_timesteps=20_000,
+            episode_length=vhip_env.episode_length,
+            wrap_env_fn=brax_env.wrap_for_training,
+            num_envs=32,
+            batch_size=32,
+            num_minibatches=4,
+            unroll_length=10,
+            num_evals=2,
+            num_eval_envs=16,
+            seed=0,
+        )
     assert np.isfinite(metrics["eval/episode_reward"])
     action, _ = make_policy(params, deterministic=True)(jnp.zeros((1, 5)), jax.random.PRNGKey(0))
     assert action.shape == (1, 1)

@@ -1,5 +1,6 @@
-"""Tests of the training-side helpers of experiments/train_vhip_ppo.py and the budgets of
-experiments/bench_envs.py (the PPO run itself is an experiment, not a test)."""
+"""Tests of VHIPBalance's feature observation, the training-side helpers of
+experiments/train_vhip_ppo.py, the budgets of experiments/bench_envs.py, and a small
+end-to-end PPO run: train, save, load, evaluate (slow)."""
 
 from __future__ import annotations
 
@@ -39,26 +40,41 @@ def train():
 
 @pytest.fixture(scope="module")
 def penv(train):
-    return train.PolicyEnv(VHIPBalance(), train.TrainingTask(), train=True)
+    return train.PolicyEnv(VHIPBalance(observation="features"), train.TrainingTask(), train=True)
 
 
-def test_a_feature_resolves_the_final_approach(penv):
+@pytest.fixture(scope="module")
+def fenv():
+    return VHIPBalance(observation="features")
+
+
+def test_features_are_the_observation(fenv):
+    state = jax.jit(fenv.reset)(jax.random.PRNGKey(0))
+    assert state.obs.shape == (fenv.observation_size,) == (13,)
+    np.testing.assert_allclose(state.obs, fenv.features(state.pipeline_state), atol=_FEATURE_ATOL)
+    out = jax.jit(fenv.step)(state, jnp.zeros(1))
+    np.testing.assert_allclose(out.obs, fenv.features(out.pipeline_state), atol=_FEATURE_ATOL)
+    with pytest.raises(ValueError, match="observation"):
+        VHIPBalance(observation="pixels")
+
+
+def test_a_feature_resolves_the_final_approach(fenv):
     # On the final approach |c_x| is millimetres and a = cd_x / c_x (da/dt = u - a^2) is what
     # the policy stabilises: the feature must not be smoothed away there (it was at 5 mm).
     omega = np.sqrt(9.81)
     for c_x in (3e-2, 1e-3, 3e-4):
         x = jnp.array([c_x, 1.0, -omega * c_x, 0.0], jnp.float32)
-        a = float(jax.jit(penv.features)(x)[5]) * 5.0
+        a = float(jax.jit(fenv.features)(x)[5]) * 5.0
         np.testing.assert_allclose(a, -omega, rtol=_A_RTOL)
 
 
-def test_features_are_mirror_symmetric(penv):
+def test_features_are_mirror_symmetric(fenv):
     sample = jax.jit(jax.vmap(VHIPBalance().sample_initial_state))
     xs = sample(jax.random.split(jax.random.PRNGKey(0), 64))
     mirror = xs * jnp.array([-1.0, 1.0, -1.0, 1.0])
-    features = jax.jit(jax.vmap(penv.features))
+    features = jax.jit(jax.vmap(fenv.features))
     f, fm = features(xs), features(mirror)
-    assert f.shape == (64, penv.observation_size)
+    assert f.shape == (64, fenv.observation_size)
     np.testing.assert_allclose(f, fm, atol=_FEATURE_ATOL)
     assert np.isfinite(np.asarray(f)).all()
 
@@ -111,12 +127,12 @@ def test_bench_gym_overhead_splits_a_step(tmp_path):
         bench.main(["--out", str(out), "--steps", "0"])
 
 
-def test_relative_icp_feature_is_scale_free(penv):
+def test_relative_icp_feature_is_scale_free(fenv):
     # xi / c_x = 1 + a / omega: the same +-10 % ratio error must be visible at 3 cm and at
     # 0.3 mm (the absolute ICP offset vanishes there; the earlier policies lost the goal).
     omega = np.sqrt(9.81)
-    features = jax.jit(penv.features)
-    scale = penv.task.relative_icp_scale
+    features = jax.jit(fenv.features)
+    scale = fenv.config.feature_relative_icp_scale
     for c_x in (3e-2, 1e-3, 3e-4):
         for ratio in (0.9, 1.0, 1.1):
             x = jnp.array([c_x, 1.0, -omega * c_x * ratio, 0.0], jnp.float32)
@@ -191,3 +207,116 @@ def test_near_goal_starts_cover_millimetre_scales(penv):
     ratio = -x[:, 2] / (x[:, 0] * np.sqrt(9.81 / x[:, 1]))
     assert (np.abs(x[:, 1] - 1.0) <= 0.05 * np.e + 1e-6).all()
     assert ratio.min() > 0.7 and ratio.max() < 1.3
+
+
+# ----------------------------------------------------------------------- saved policies
+
+_NETWORK = {
+    "policy_hidden_layer_sizes": [8, 8],
+    "value_hidden_layer_sizes": [8, 8],
+    "distribution_type": "tanh_normal",
+    "noise_std_type": "log",
+    "init_noise_std": 0.25,
+}
+
+
+@pytest.fixture(scope="module")
+def brax_params(fenv):
+    """Brax PPO parameters of a small network (normaliser with non-trivial statistics)."""
+    from brax.training.acme import running_statistics, specs
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    nets = ppo_networks.make_ppo_networks(
+        fenv.observation_size,
+        fenv.action_size,
+        preprocess_observations_fn=running_statistics.normalize,
+        policy_hidden_layer_sizes=(8, 8),
+        value_hidden_layer_sizes=(8, 8),
+        noise_std_type="log",
+        init_noise_std=0.25,
+    )
+    norm = running_statistics.init_state(specs.Array((fenv.observation_size,), jnp.float32))
+    obs = jax.random.normal(jax.random.PRNGKey(0), (64, fenv.observation_size)) * 3.0 + 1.0
+    norm = running_statistics.update(norm, obs)
+    params = (norm, nets.policy_network.init(jax.random.PRNGKey(1)), None)
+    inference = ppo_networks.make_inference_fn(nets)(params, deterministic=True)
+    return params, inference
+
+
+def test_saved_policy_loads_as_obs_to_action(tmp_path, fenv, brax_params):
+    from jaxloco.envs import evaluate_policy, load_policy, save_policy
+
+    from jaxloco.protocol import stateless
+
+    params, inference = brax_params
+    path = save_policy(tmp_path / "policy", params, fenv, _NETWORK)
+    assert not list(path.rglob("*.pkl"))
+    policy = load_policy(path)
+    obs = jax.random.normal(jax.random.PRNGKey(2), (16, fenv.observation_size))
+    expected = inference(obs, jax.random.PRNGKey(3))[0]
+    np.testing.assert_allclose(policy(obs), expected, atol=1e-6)
+    np.testing.assert_allclose(jax.jit(policy)(obs[0]), expected[0], atol=1e-6)
+    assert policy.make_env().config == fenv.config
+    # The protocol: a learned policy is a memoryless controller.
+    for controller, p in (
+        (stateless(lambda params, o: policy(o)), None),
+        (policy.controller(), policy.params),
+    ):
+        cstate = controller.init(p, obs[0])
+        step = jax.jit(lambda p, c, o, ctrl=controller: ctrl.step(p, c, o))
+        cstate, command, info = step(p, cstate, obs[0])
+        assert cstate == () and info == {}
+        np.testing.assert_allclose(command, expected[0], atol=1e-6)
+    result = evaluate_policy(path, n_episodes=8)
+    assert result["n_episodes"] == 8 and 1 <= result["mean_length"] <= fenv.episode_length
+    assert np.isfinite(result["mean_return"]) and "final_balanced" in result
+    with pytest.raises(ValueError, match="policy folder"):
+        load_policy(tmp_path)
+    with pytest.raises(ValueError, match="registered"):
+        save_policy(tmp_path / "other", params, object(), _NETWORK)
+
+
+@pytest.mark.slow
+def test_train_save_load_evaluate_end_to_end(tmp_path, train, capsys):
+    out = tmp_path / "run" / "cpu.json"
+    argv = [
+        "--out",
+        str(out),
+        "--seeds",
+        "0",
+        "--timesteps",
+        "4000",
+        "--num-envs",
+        "16",
+        "--batch-size",
+        "16",
+        "--num-minibatches",
+        "4",
+        "--unroll-length",
+        "10",
+        "--num-evals",
+        "2",
+        "--n-test",
+        "64",
+        "--n-val",
+        "32",
+        "--grid",
+        "4",
+        "--hidden",
+        "16,16",
+    ]
+    assert train.main(argv) == 0
+    text = out.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    doc = json.loads(text)
+    policy_dir = out.parent / "cpu_policies" / "seed0"
+    assert doc["policies"] == str(out.parent / "cpu_policies")
+    assert (policy_dir / "policy.json").is_file()
+    capsys.readouterr()
+    assert train.main(["--evaluate", str(policy_dir), "--n-test", "64"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    # The saved best-validation policy scores what the training run scored it on the test set.
+    ref = doc["seeds"][0]["test"]["ppo_best_val"]
+    for key in ("success_strict_capturable", "success_loose_capturable", "mean_return_all"):
+        np.testing.assert_allclose(got["policy"][key], ref[key], rtol=1e-4, atol=1e-4)
+    assert got["clipped_controller"] == doc["clipped_controller"]
