@@ -10,9 +10,8 @@ from mujoco import mjx
 
 from jaxloco import robot as rb
 from jaxloco._paths import MODELS_DIR
+from jaxloco.control import CORNER_SITES, RobotObs, StandingController, momentum, observe
 from jaxloco.control import contacts as ct
-from jaxloco.control import momentum
-from jaxloco.control.balance import CORNER_SITES, StandingController
 
 _CENTROIDAL_TOL = 1e-6  # N, N m: the QP's momentum-balance equality
 _KIN_TOL = 1e-9  # Jacobians, biases vs MuJoCo C
@@ -35,9 +34,9 @@ def _state(robot):
 def tick64():
     with jax.enable_x64(True):
         robot = rb.load("atlas")
-        # reuse_data=False: the tick runs its own MJX stages from qpos/qvel (tested here
-        # against MuJoCo C); test_terms_from_data_equal_recomputed covers reuse_data=True.
-        ctl = StandingController(robot, max_iter=20, tol=1e-10, reuse_data=False)
+        # obs.data = None: the tick runs robot.forward from qpos/qvel (tested here against
+        # MuJoCo C); test_terms_from_shared_data_equal_recomputed covers obs.data.
+        ctl = StandingController(robot, max_iter=20, tol=1e-10)
         full = StandingController(
             robot,
             formulation="full",
@@ -45,11 +44,10 @@ def tick64():
             max_iter=4000,
             tol=1e-8,
             solver_options=(),
-            reuse_data=False,
         )
         params = ctl.default_params()
         q, v = _state(robot)
-        data = rb.make_data(robot, q, v)
+        data = observe(0.0, q, v)
         state = ctl.init(params, data)
         traces = [0]
 
@@ -79,9 +77,9 @@ def tick64():
 
 
 def test_qp_solution_satisfies_centroidal_dynamics(tick64):
-    state, ctrl, qp, aux = tick64["out"]
-    info = state.info.qp
-    assert bool(info.converged)
+    _, ctrl, info, aux = tick64["out"]
+    qp = aux["qp"]
+    assert bool(info.qp.converged)
     x = np.asarray(aux["x"])
     E, f = np.asarray(qp.E), np.asarray(qp.f)
     assert np.max(np.abs(E[:6] @ x - f[:6])) < _CENTROIDAL_TOL
@@ -89,17 +87,18 @@ def test_qp_solution_satisfies_centroidal_dynamics(tick64):
     T = aux["terms"]
     robot = tick64["robot"]
     vdot = x[: robot.nv]
-    forces = np.asarray(state.info.forces)
+    forces = np.asarray(info.forces)
     pts = np.asarray(aux["pts"])
-    w = np.asarray(ct.total_wrench(pts, forces, np.asarray(T.com)))
+    w = np.asarray(ct.total_wrench(pts, forces, np.asarray(T.data.com)))
     lhs = np.asarray(T.A) @ vdot + np.asarray(T.Adot_v)
     wg = np.r_[0, 0, 0, 0, 0, -9.81 * robot.total_mass]
     np.testing.assert_allclose(lhs, wg + w, atol=_CENTROIDAL_TOL)
 
 
 def test_contact_forces_in_cones_and_bounds(tick64):
-    state, _, qp, aux = tick64["out"]
-    f = np.asarray(state.info.forces)
+    _, _, info, aux = tick64["out"]
+    qp = aux["qp"]
+    f = np.asarray(info.forces)
     assert np.all(f[:, 2] >= -1e-9)
     assert np.all(np.hypot(f[:, 0], f[:, 1]) <= ct.MU * f[:, 2] + 1e-6)
     rho = np.asarray(aux["x"])[tick64["robot"].nv :]
@@ -110,7 +109,8 @@ def test_qp_matches_clarabel(tick64):
     clarabel = pytest.importorskip("clarabel")
     from scipy import sparse
 
-    _, _, qp, aux = tick64["out"]
+    aux = tick64["out"][3]
+    qp = aux["qp"]
     P, q, E, f = (np.asarray(a) for a in (qp.P, qp.q, qp.E, qp.f))
     lb, ub = np.asarray(qp.lb), np.asarray(qp.ub)
     n = q.size
@@ -136,14 +136,17 @@ def test_qp_matches_clarabel(tick64):
 def test_terms_match_mujoco_c(tick64):
     robot, q, v = tick64["robot"], tick64["q"], tick64["v"]
     T = tick64["out"][3]["terms"]
-    ctl = tick64["ctl"]
     mj = robot.mj_model
     d = mujoco.MjData(mj)
     d.qpos[:], d.qvel[:] = q, v
     mujoco.mj_forward(mj, d)
-    for k, sid in enumerate(ctl._term_sites):
+    for k, name in enumerate(("l_sole", "r_sole", "pelvis", *CORNER_SITES)):
+        sid = robot.site_id(name)
         jp, jr = np.zeros((3, mj.nv)), np.zeros((3, mj.nv))
         mujoco.mj_jacSite(mj, d, jp, jr, sid)
+        if k >= 3:  # contact points: linear Jacobians only
+            np.testing.assert_allclose(np.asarray(T.point_J[k - 3]), jp, atol=_KIN_TOL)
+            continue
         np.testing.assert_allclose(np.asarray(T.J[k]), np.vstack([jr, jp]), atol=_KIN_TOL)
         jdp, jdr = np.zeros((3, mj.nv)), np.zeros((3, mj.nv))
         mujoco.mj_jacDot(mj, d, jdp, jdr, d.site_xpos[sid], mj.site_bodyid[sid])
@@ -160,11 +163,11 @@ def test_terms_match_mujoco_c(tick64):
 
     M = np.zeros((mj.nv, mj.nv))
     mujoco.mj_fullM(mj, M, d.qM) if hasattr(d, "qM") else mujoco.mj_fullM(mj, d, M)
-    np.testing.assert_allclose(np.asarray(T.M), M, atol=_KIN_TOL)
-    np.testing.assert_allclose(np.asarray(T.bias), d.qfrc_bias, atol=_KIN_TOL)
-    np.testing.assert_allclose(np.asarray(T.passive), d.qfrc_passive, atol=_KIN_TOL)
+    np.testing.assert_allclose(np.asarray(T.data.M), M, atol=_KIN_TOL)
+    np.testing.assert_allclose(np.asarray(T.data.bias), d.qfrc_bias, atol=_KIN_TOL)
+    np.testing.assert_allclose(np.asarray(T.data.passive), d.qfrc_passive, atol=_KIN_TOL)
     np.testing.assert_allclose(np.asarray(T.A) @ v, momentum_at(0.0), atol=1e-9)
-    np.testing.assert_allclose(np.asarray(T.com), d.subtree_com[1], atol=1e-12)
+    np.testing.assert_allclose(np.asarray(T.data.com), d.subtree_com[1], atol=1e-12)
     h = 1e-6
     fd = (momentum_at(h) - momentum_at(-h)) / (2 * h)
     np.testing.assert_allclose(np.asarray(T.Adot_v), fd, atol=_FD_TOL * max(1, np.abs(fd).max()))
@@ -173,9 +176,9 @@ def test_terms_match_mujoco_c(tick64):
 def test_inverse_dynamics_reproduces_vdot_in_mujoco(tick64):
     """(3.3.4): apply the torques and the QP's contact forces in MuJoCo C (contacts off)."""
     robot, q, v = tick64["robot"], tick64["q"], tick64["v"]
-    state, ctrl, _, aux = tick64["out"]
+    _, ctrl, info, aux = tick64["out"]
     ctl = tick64["ctl"]
-    assert not bool(state.info.saturated)
+    assert not bool(info.saturated)
     tau_full = np.asarray(aux["tau_full"])
     # Residual wrench across the floating joint vanishes (3.3.4).
     assert np.max(np.abs(tau_full[:6])) < 1e-5
@@ -186,7 +189,7 @@ def test_inverse_dynamics_reproduces_vdot_in_mujoco(tick64):
     d.qpos[:], d.qvel[:] = q, v
     d.ctrl[:] = np.asarray(ctrl)
     mujoco.mj_forward(m2, d)  # site positions, cdof and subtree CoM for mj_applyFT
-    forces = np.asarray(state.info.forces)
+    forces = np.asarray(info.forces)
     for i, s in enumerate(CORNER_SITES):
         sid = mj.site(s).id
         mujoco.mj_applyFT(
@@ -201,16 +204,16 @@ def test_inverse_dynamics_reproduces_vdot_in_mujoco(tick64):
 def test_desired_momentum_rate_is_icp_law(tick64):
     """(3.15), (3.16) and the vertical PD from the measured CoM state, in closed form."""
     robot, v = tick64["robot"], tick64["v"]
-    state, _, qp, aux = tick64["out"]
+    _, _, info, aux = tick64["out"]
     p = tick64["params"]
     T = aux["terms"]
     m = robot.total_mass
-    c = np.asarray(T.com)
+    c = np.asarray(T.data.com)
     cd = (np.asarray(T.A) @ v)[3:] / m
     z = c[2]
     omega = np.sqrt(9.81 / z)
     xi = c[:2] + cd[:2] / omega
-    np.testing.assert_allclose(np.asarray(state.info.icp), xi, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(info.icp), xi, atol=1e-12)
     cop_d = xi + 3.0 * (xi - np.asarray(p.com_ref)[:2])
     pts = np.asarray(aux["pts"])
     cop_d = np.clip(cop_d, pts[:, :2].min(0), pts[:, :2].max(0))
@@ -218,7 +221,7 @@ def test_desired_momentum_rate_is_icp_law(tick64):
         m * 9.81 / z * (c[:2] - cop_d),
         m * (10.0 * (float(p.com_ref[2]) - z) - 2 * np.sqrt(10.0) * cd[2]),
     ]
-    np.testing.assert_allclose(np.asarray(state.info.ldot_des), ldot, rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(info.ldot_des), ldot, rtol=1e-10, atol=1e-9)
     # The QP (soft task, w = 1) tracks it closely when the CoP stays inside the feet.
     x = np.asarray(aux["x"])
     ldot_qp = (np.asarray(T.A) @ x[: robot.nv] + np.asarray(T.Adot_v))[3:]
@@ -226,8 +229,8 @@ def test_desired_momentum_rate_is_icp_law(tick64):
 
 
 def test_warm_start_and_no_recompile(tick64):
-    s1 = tick64["out"][0].info.qp
-    s2 = tick64["out2"][0].info.qp
+    s1 = tick64["out"][2].qp
+    s2 = tick64["out2"][2].qp
     assert bool(s1.converged) and bool(s2.converged)
     assert int(s2.iterations) <= int(s1.iterations)
     assert int(s1.iterations) <= 6  # projected Newton from a cold start
@@ -236,9 +239,10 @@ def test_warm_start_and_no_recompile(tick64):
 
 def test_condensed_equals_full_qp(tick64):
     """Eliminating vdot (momentum.condense) keeps the minimiser of the full QP."""
-    _, _, qp, aux = tick64["out"]
-    state_f, _, qp_f, aux_f = tick64["out_full"]
-    assert bool(state_f.info.qp.converged)
+    aux = tick64["out"][3]
+    _, _, info_f, aux_f = tick64["out_full"]
+    qp, qp_f = aux["qp"], aux_f["qp"]
+    assert bool(info_f.qp.converged)
     np.testing.assert_allclose(np.asarray(qp.P), np.asarray(qp_f.P))
     x, xf = np.asarray(aux["x"]), np.asarray(aux_f["x"])
     P, q = np.asarray(qp.P), np.asarray(qp.q)
@@ -251,7 +255,7 @@ def test_condensed_equals_full_qp(tick64):
 def test_condense_is_exact_reparametrisation(tick64):
     """For any rho, (vdot0 + K rho, rho) satisfies the equalities, and the reduced cost
     differs from the full one by a constant."""
-    _, _, qp, _ = tick64["out"]
+    qp = tick64["out"][3]["qp"]
     nv = tick64["robot"].nv
     with jax.enable_x64(True):
         c = jax.jit(momentum.condense, static_argnums=1)(qp, nv)
@@ -268,22 +272,31 @@ def test_condense_is_exact_reparametrisation(tick64):
     np.testing.assert_allclose(gaps, gaps[0], rtol=1e-9, atol=1e-6)
 
 
-def test_terms_from_data_equal_recomputed(tick64):
-    """reuse_data=True reads the same terms from an mjx.Data filled by MuJoCo C's forward
-    pass (as mjx.put_data converts it) as the tick computes with its own MJX stages."""
+def test_terms_from_shared_data_equal_recomputed(tick64):
+    """obs.data read from an mjx.Data filled by MuJoCo C's forward pass (as mjx.put_data
+    converts it; the closed loop's shared path) gives the terms the tick computes with
+    robot.forward from qpos/qvel."""
     robot, q, v = tick64["robot"], tick64["q"], tick64["v"]
     T = tick64["out"][3]["terms"]
+    ctl = tick64["ctl"]
     mj = robot.mj_model
     d = mujoco.MjData(mj)
     d.qpos[:], d.qvel[:] = q, v
     mujoco.mj_forward(mj, d)
     with jax.enable_x64(True):
         dx = mjx.put_data(mj, d, impl="jax")
-        reuse = StandingController(robot)
-        T2 = jax.jit(reuse.terms)(dx)
-    for name in ("com", "J", "Jdot_v", "A", "Adot_v", "M", "bias", "passive"):
+        obs = RobotObs(dx.time, dx.qpos, dx.qvel, rb.from_mjx_data(robot, dx))
+        T2 = jax.jit(ctl.terms)(obs)
+    for name in ("A", "Adot_v", "J", "Jdot_v", "point_J"):
         np.testing.assert_allclose(
             np.asarray(getattr(T2, name)), np.asarray(getattr(T, name)), atol=1e-8, err_msg=name
+        )
+    for name in ("com", "M", "bias", "passive", "site_pos", "site_R"):
+        np.testing.assert_allclose(
+            np.asarray(getattr(T2.data, name)),
+            np.asarray(getattr(T.data, name)),
+            atol=1e-8,
+            err_msg=name,
         )
 
 

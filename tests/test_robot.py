@@ -62,20 +62,21 @@ def atlas(x64):
 def _all_quantities(robot):
     def one(q, v, a, w):
         wrenches = {f: w[i] for i, f in enumerate(CONTACT_FRAMES)}
+        data = rb.forward(robot, q, v)  # one forward pass for every quantity
         out = dict(
-            M=rb.mass_matrix(robot, q),
-            c=rb.bias_forces(robot, q, v),
-            com=rb.center_of_mass(robot, q),
-            A=rb.centroidal_momentum_matrix(robot, q),
-            Adv=rb.centroidal_momentum_bias(robot, q, v),
-            tau=rb.inverse_dynamics(robot, q, v, a),
-            tau_c=rb.inverse_dynamics(robot, q, v, a, wrenches),
+            M=rb.crba(robot, data),
+            c=rb.nle(robot, data),
+            com=rb.center_of_mass(robot, data),
+            A=rb.ccrba(robot, data),
+            Adv=rb.centroidal_momentum_bias(robot, data),
+            tau=rb.rnea(robot, data, a),
+            tau_c=rb.rnea(robot, data, a, wrenches),
         )
         for f in FRAMES:
-            out[f"p_{f}"], out[f"R_{f}"] = rb.frame_pose(robot, q, f)
+            out[f"p_{f}"], out[f"R_{f}"] = rb.frame_pose(robot, data, f)
             for ref in ("world", "local"):
-                out[f"J_{f}_{ref}"] = rb.frame_jacobian(robot, q, f, ref)
-                out[f"Jdv_{f}_{ref}"] = rb.frame_jacobian_dot_times_v(robot, q, v, f, ref)
+                out[f"J_{f}_{ref}"] = rb.frame_jacobian(robot, data, f, ref)
+                out[f"Jdv_{f}_{ref}"] = rb.frame_jacobian_dot_times_v(robot, data, f, ref)
         return out
 
     return jax.jit(jax.vmap(one), compiler_options=FAST_COMPILE)
@@ -121,8 +122,9 @@ def test_jvp_matches_analytic_rates(atlas, batch):
     (qs, vs, _, _), out = batch
 
     def rates(q, v):
-        def velocities(x):  # one traced kinematics pass for both
-            return rb.frame_jacobian(atlas, x, "r_hand") @ v, rb.centroidal_momentum(atlas, x, v)
+        def velocities(x):  # one forward pass for both
+            data = rb.forward(atlas, x, v)
+            return rb.frame_velocity(atlas, data, "r_hand"), rb.centroidal_momentum(atlas, data)
 
         _, (jd, ad) = jax.jvp(velocities, (q,), (rb.qpos_dot(q, v),))
         return jd, ad
@@ -138,7 +140,7 @@ def test_reverse_mode_gradient(atlas, batch):
     """grad of the CoM height (reverse mode through MJX kinematics) contracted with dq/dt is
     the vertical CoM velocity A[2] v / m."""
     (qs, vs, _, _), out = batch
-    com_z = jax.grad(lambda q: rb.center_of_mass(atlas, q)[2])
+    com_z = jax.grad(lambda q: rb.center_of_mass(atlas, rb.forward(atlas, q))[2])
     n = 3
     g = np.asarray(jax.jit(jax.vmap(com_z), compiler_options=FAST_COMPILE)(qs[:n]))
     for i in range(n):
@@ -149,18 +151,52 @@ def test_reverse_mode_gradient(atlas, batch):
 
 def test_bad_input(atlas):
     q = atlas.keyframes["stand"]
+    data = rb.forward(atlas, q)
     with pytest.raises(ValueError, match="unknown frame"):
-        rb.frame_jacobian(atlas, q, "l_foot_nope")
+        rb.frame_jacobian(atlas, data, "l_foot_nope")
     with pytest.raises(ValueError, match="reference"):
-        rb.frame_jacobian(atlas, q, "l_sole", reference="body")
+        rb.frame_jacobian(atlas, data, "l_sole", reference="body")
     with pytest.raises(ValueError, match="unknown robot"):
         rb.load("atlas_v9")
     with pytest.raises(ValueError, match="shape"):
-        rb.mass_matrix(atlas, q[:-1])
+        rb.forward(atlas, q[:-1])
     with pytest.raises(ValueError, match="finite"):
-        rb.bias_forces(atlas, q, np.full(atlas.nv, np.nan))
+        rb.forward(atlas, q, np.full(atlas.nv, np.nan))
     with pytest.raises(ValueError, match="contact_wrenches"):
-        rb.inverse_dynamics(atlas, q, np.zeros(36), np.zeros(36), {"l_sole": np.zeros(3)})
+        rb.rnea(atlas, data, np.zeros(36), {"l_sole": np.zeros(3)})
+    with pytest.raises(ValueError, match="vdot"):
+        rb.rnea(atlas, data, np.zeros(35))
+
+
+def test_several_frames_stack(atlas, batch):
+    """A tuple of frames gives the single-frame results stacked (one gather, same values)."""
+    (qs, vs, _, _), out = batch
+    data = jax.jit(rb.forward)(atlas, qs[0], vs[0])
+    J = np.asarray(rb.frame_jacobian(atlas, data, FRAMES, "local"))
+    Jdv = np.asarray(rb.frame_jacobian_dot_times_v(atlas, data, FRAMES))
+    p, R = rb.frame_pose(atlas, data, FRAMES)
+    for k, f in enumerate(FRAMES):
+        assert _rel(J[k], out[f"J_{f}_local"][0]) <= RTOL
+        assert _rel(Jdv[k], out[f"Jdv_{f}_world"][0]) <= RTOL
+        assert _rel(p[k], out[f"p_{f}"][0]) <= RTOL and _rel(R[k], out[f"R_{f}"][0]) <= RTOL
+
+
+def test_from_mjx_data_equals_forward(atlas, batch):
+    """The simulator path (RobotData read from MuJoCo C's forward pass, converted by
+    mjx.put_data) equals forward()'s own stages."""
+    from mujoco import mjx
+
+    (qs, vs, _, _), out = batch
+    m = atlas.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = qs[0], vs[0]
+    mujoco.mj_forward(m, d)
+    data = rb.from_mjx_data(atlas, mjx.put_data(m, d, impl="jax"))
+    assert _rel(rb.crba(atlas, data), out["M"][0]) <= RTOL
+    assert _rel(rb.ccrba(atlas, data), out["A"][0]) <= RTOL
+    assert _rel(rb.centroidal_momentum_bias(atlas, data), out["Adv"][0]) <= RTOL
+    assert _rel(rb.frame_jacobian(atlas, data, "r_hand"), out["J_r_hand_world"][0]) <= RTOL
+    assert _rel(data.passive, d.qfrc_passive) <= RTOL
 
 
 @pytest.fixture(scope="module")
@@ -406,7 +442,7 @@ def test_with_options_changes_solver_options_only():
     assert robot.mj_model.opt.iterations != 1  # the cached robot is untouched
     q = robot.keyframes["stand"]
     np.testing.assert_array_equal(
-        np.asarray(rb.mass_matrix(fast, q)), np.asarray(rb.mass_matrix(robot, q))
+        np.asarray(rb.forward(fast, q).M), np.asarray(rb.forward(robot, q).M)
     )
     assert fast.site_names == robot.site_names
     with pytest.raises(ValueError, match="unknown MuJoCo option"):

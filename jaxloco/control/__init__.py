@@ -2,21 +2,40 @@
 
 Modules: :mod:`~jaxloco.control.tasks` (motion tasks, 3.3.1),
 :mod:`~jaxloco.control.contacts` (contact model, 3.3.2),
-:mod:`~jaxloco.control.momentum` (the QP, 3.3.3), :mod:`~jaxloco.control.balance`
-(standing/push recovery controller, 3.4.2-3.4.3), :mod:`~jaxloco.control.stand` (the
-``jaxloco stand`` command). See ``docs/control.md``.
+:mod:`~jaxloco.control.momentum` (the QP, 3.3.3), :mod:`~jaxloco.control.obs` (what a robot
+world shows its controller), :mod:`~jaxloco.control.balance` (standing/push recovery
+controller, 3.4.2-3.4.3), :mod:`~jaxloco.control.push` (push-recovery bounds). The
+controllers follow :mod:`jaxloco.protocol`; :mod:`jaxloco.sim` drives them in MJX. See
+``docs/control.md``.
 """
 
-from jaxloco.control.balance import ControllerState, StandingController, StandingParams, TickInfo
+from jaxloco.control.balance import (
+    ControllerState,
+    StandingController,
+    StandingParams,
+    TickInfo,
+    desired_momentum_rate,
+)
+from jaxloco.control.contacts import CORNER_SITES, corner_positions
 from jaxloco.control.momentum import MomentumQP, QPInfo
+from jaxloco.control.obs import RobotObs, observe, robot_data
+from jaxloco.control.push import edge_distance, lip_max_impulse
 from jaxloco.control.tasks import MotionTask
 
 __all__ = [
+    "CORNER_SITES",
     "ControllerState",
     "MomentumQP",
     "MotionTask",
     "QPInfo",
+    "RobotObs",
     "StandingController",
     "StandingParams",
     "TickInfo",
+    "corner_positions",
+    "desired_momentum_rate",
+    "edge_distance",
+    "lip_max_impulse",
+    "observe",
+    "robot_data",
 ]

@@ -1,9 +1,11 @@
 """Standing balance with the momentum-based controller (thesis 3.3, 3.4.2, 3.4.3).
 
-Per tick, from the measured ``qpos``/``qvel`` (perfect state estimation):
+Per tick, from the observed ``qpos``/``qvel`` (:class:`~jaxloco.control.obs.RobotObs`,
+perfect state estimation):
 
-1. Desired linear momentum rate: the ICP law (3.15) ``p_d = xi - xi_dot_r / omega +
-   k_xi (xi - xi_r)`` with ``k_xi = 3``, the desired CoP projected onto the support
+1. Desired linear momentum rate (:func:`desired_momentum_rate`): the ICP
+   (:func:`jaxloco.lip.capture_point`, (2.15)) and the ICP law (3.15)
+   (:func:`jaxloco.lip.icp_control`, ``k_xi = 3``), the desired CoP clipped to the support
    rectangle of the active contacts (as ``ICPController`` in QPWalkingControl.jl), mapped
    to a horizontal force by (3.16) ``l_dot_xy = m g / z (c - p_d)``; vertically a
    critically damped PD on the CoM height (``kp = 10``). Centroidal angular momentum is
@@ -17,16 +19,19 @@ Per tick, from the measured ``qpos``/``qvel`` (perfect state estimation):
    extreme rays each (mu = 0.8), warm started from the previous tick; by default in its
    condensed form (``vdot`` eliminated, a box QP in ``rho``,
    :func:`jaxloco.control.momentum.solve_condensed`) with a small iteration cap.
-4. Joint torques by inverse dynamics (3.3.4) with the QP's contact forces, clipped to
-   the effort limits.
+4. Joint torques by inverse dynamics (3.3.4, :func:`jaxloco.robot.rnea` minus the passive
+   joint damping) with the QP's contact forces, clipped to the effort limits.
 
-The controller is the pure function :meth:`StandingController.__call__`,
-``(params, state, mjx_data) -> (state, ctrl)``; :class:`StandingParams` is a per-world
-pytree (gains, weights, references, contact activity), so a batch can vary it. With
-``reuse_data=True`` (default) every rigid-body term is read from ``mjx_data`` as MJX's
-position and velocity stages left it (``mjx.forward``, or the closed loop of
-:mod:`jaxloco.sim`, which runs them once per tick for both the simulator and the
-controller); ``reuse_data=False`` recomputes them from ``qpos``/``qvel``.
+:class:`StandingController` follows :mod:`jaxloco.protocol`: ``init(params, obs0) ->
+cstate`` and ``step(params, cstate, obs) -> (cstate, ctrl, info)`` with ``info`` a
+:class:`TickInfo`. :class:`StandingParams` is a per-world pytree (gains, weights,
+references, contact activity), so a batch can vary it. Every rigid-body term comes from one
+:class:`jaxloco.robot.RobotData` per tick: the plant's (``obs.data``) or
+:func:`jaxloco.robot.forward` at the observed state.
+
+The controller's own spatial vectors follow the thesis: **(angular; linear)** rows (2.3);
+:mod:`jaxloco.robot` returns Pinocchio's [linear; angular], reordered once in
+:func:`_terms`.
 """
 
 from __future__ import annotations
@@ -37,27 +42,19 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
 
+from jaxloco import lip
 from jaxloco import robot as rb
-from jaxloco.control import _terms, momentum
 from jaxloco.control import contacts as ct
+from jaxloco.control import momentum
 from jaxloco.control import tasks as tk
+from jaxloco.control.contacts import CORNER_SITES
+from jaxloco.control.obs import RobotObs, robot_data
 
 FEET = ("l_sole", "r_sole")
-CORNER_SITES = (
-    "l_heel_outer",
-    "l_heel_inner",
-    "l_toe_outer",
-    "l_toe_inner",
-    "r_heel_outer",
-    "r_heel_inner",
-    "r_toe_outer",
-    "r_toe_inner",
-)
-"""Contact points: the four sole corners of each foot (thesis 3.4, Atlas reference)."""
 
 UPPER_BODY_PREFIXES = ("back_", "l_arm_", "r_arm_", "neck_")
 
@@ -75,9 +72,10 @@ warm-started ADMM with a penalty near the ``rho`` cost curvature ``2 c_rho`` (wh
 its 32 Hessian eigenvalues sit), convergence checked every 5 iterations."""
 
 
-def _ang_lin(x):
-    """Reorder rows ``[linear; angular]`` (jaxloco.robot) to ``(angular; linear)`` (thesis)."""
-    return jnp.concatenate([x[3:], x[:3]], axis=0)
+def _ang_lin(x, axis: int = 0):
+    """Reorder ``[linear; angular]`` (jaxloco.robot) to ``(angular; linear)`` (thesis)."""
+    lin, ang = jnp.split(x, 2, axis=axis)
+    return jnp.concatenate([ang, lin], axis=axis)
 
 
 @struct.dataclass
@@ -86,14 +84,14 @@ class StandingParams:
 
     Attributes:
       com_ref: ``(3,)`` CoM reference: ``xi_r = com_ref[:2]``, height target ``com_ref[2]``.
+      pelvis_R_ref: ``(3, 3)`` pelvis reference orientation.
+      q_upper_ref: ``(n_upper,)`` nominal upper-body joint angles.
       k_xi: ICP feedback gain (3.15), thesis 3.
       kp_z, kd_z: CoM height PD (critically damped, kp = 10).
       kd_k: angular momentum damping, 1/s.
-      pelvis_R_ref: ``(3, 3)`` pelvis reference orientation.
       kp_pelvis, kd_pelvis: ``(3,)`` pelvis orientation PD (body axes; xy 100, z 50).
       kp_foot_ang, kd_foot_ang, kp_foot_lin, kd_foot_lin: foot SE(3) PD gains; stance feet
         use damping of the angular part only (3.4.2).
-      q_upper_ref: ``(n_upper,)`` nominal upper-body joint angles.
       kp_joint, kd_joint: upper-body joint PD (100, 20).
       w_linear_momentum, w_angular_momentum, w_foot, w_pelvis, w_joint: task weights
         (Table 3.1: 1, -, 10, 10, 10).
@@ -139,17 +137,21 @@ class StandingParams:
 
 
 class TickInfo(NamedTuple):
-    """Diagnostics of the last controller tick (kept in the controller state for logging).
+    """What one controller tick declares (the protocol's ``info``; monitors read it).
 
     Attributes:
-      com: ``(3,)`` CoM; icp: ``(2,)`` instantaneous capture point ``xi`` (2.15);
+      com: ``(3,)`` CoM; com_ref: ``(3,)`` the CoM reference tracked this tick;
+      icp: ``(2,)`` instantaneous capture point ``xi`` (2.15);
       cop: ``(3,)`` CoP of the QP's contact forces; cop_des: ``(2,)`` desired CoP (3.15);
-      forces: ``(8, 3)`` QP contact forces; tau: ``(nu,)`` commanded torques (clipped);
-      qp: :class:`jaxloco.control.momentum.QPInfo`; ldot_des: ``(3,)``; vdot: ``(nv,)``;
-      saturated: bool, some torque hit its effort limit.
+      forces: ``(8, 3)`` QP contact forces (world frame, ``CORNER_SITES`` order);
+      tau: ``(nu,)`` commanded torques (clipped); qp: :class:`~jaxloco.control.momentum.QPInfo`;
+      ldot_des: ``(3,)`` desired linear momentum rate; vdot: ``(nv,)`` QP accelerations;
+      saturated: bool, some torque hit its effort limit;
+      cone_violation: ``()`` max over points of ``|f_t| - mu f_n`` (N; <= 0 inside the cones).
     """
 
     com: jax.Array
+    com_ref: jax.Array
     icp: jax.Array
     cop: jax.Array
     cop_des: jax.Array
@@ -159,18 +161,94 @@ class TickInfo(NamedTuple):
     ldot_des: jax.Array
     vdot: jax.Array
     saturated: jax.Array
+    cone_violation: jax.Array
 
 
 class ControllerState(NamedTuple):
-    """State carried between ticks: the QP warm start and the last tick's diagnostics."""
+    """State carried between ticks: the QP solver's warm start."""
 
     warm: Any
-    info: TickInfo
 
 
-@dataclasses.dataclass(frozen=True)
+def support_box(points, active):
+    """Bounding box ``(lo, hi)`` (``(2,)`` each) of the active contact points ``(k, 3)``."""
+    big = jnp.asarray(1e6, points.dtype)
+    active = jnp.asarray(active).astype(bool)
+    lo = jnp.min(jnp.where(active[:, None], points[:, :2], big), axis=0)
+    hi = jnp.max(jnp.where(active[:, None], points[:, :2], -big), axis=0)
+    return lo, hi
+
+
+def desired_momentum_rate(params: StandingParams, com, comd, mass, support, xi_r, xid_r):
+    """Desired linear momentum rate from the ICP law (3.15), (3.16) and a height PD.
+
+    ``xi = c + c_dot / omega`` (:func:`jaxloco.lip.capture_point`, ``omega = sqrt(g / z)``
+    at the measured height ``z`` above the ground), ``p_d`` from
+    :func:`jaxloco.lip.icp_control` clipped to ``support``, ``l_dot_xy = m g / z (c - p_d)``,
+    ``l_dot_z = m (kp_z (z_ref - c_z) - kd_z c_dot_z)`` with ``z_ref = params.com_ref[2]``.
+
+    Args:
+      params: the gains (``k_xi``, ``kp_z``, ``kd_z``), ``gravity``, ``ground_z``, ``com_ref``.
+      com, comd: ``(3,)`` CoM position and velocity, world frame.
+      mass: total mass, kg.
+      support: ``(lo, hi)``, ``(2,)`` each: the box the desired CoP is clipped to.
+      xi_r, xid_r: ``(2,)`` reference ICP and its rate (``com_ref[:2]`` and 0 when standing).
+
+    Returns:
+      ``(ldot_des (3,), cop_des (2,), xi (2,))``.
+    """
+    g = jnp.abs(params.gravity[2])
+    z = jnp.maximum(com[2] - params.ground_z, 0.1)
+    omega = jnp.sqrt(g / z)
+    xi = lip.capture_point(com[:2], comd[:2], omega)
+    cop_des = lip.icp_control(xi, xi_r, xid_r, omega, params.k_xi)
+    cop_des = jnp.clip(cop_des, *support)
+    ldot_xy = mass * g / z * (com[:2] - cop_des)
+    ldot_z = mass * (params.kp_z * (params.com_ref[2] - com[2]) - params.kd_z * comd[2])
+    return jnp.concatenate([ldot_xy, ldot_z[None]]), cop_des, xi
+
+
+class Terms(NamedTuple):
+    """The rigid-body terms of one tick in the controller's (angular; linear) order.
+
+    Attributes:
+      data: the tick's :class:`jaxloco.robot.RobotData`.
+      A: ``(6, nv)`` centroidal momentum matrix; Adot_v: ``(6,)``.
+      J: ``(3, 6, nv)`` world-aligned Jacobians of ``l_sole``, ``r_sole``, ``pelvis``;
+      Jdot_v: ``(3, 6)`` their biases.
+      point_J: ``(8, 3, nv)`` linear Jacobians of the contact points (``CORNER_SITES``).
+    """
+
+    data: rb.RobotData
+    A: jax.Array
+    Adot_v: jax.Array
+    J: jax.Array
+    Jdot_v: jax.Array
+    point_J: jax.Array
+
+
+_TASK_FRAMES = (*FEET, "pelvis")
+
+
+def _terms(robot: rb.Robot, data: rb.RobotData) -> Terms:
+    J = rb.frame_jacobian(robot, data, _TASK_FRAMES)
+    Jdv = rb.frame_jacobian_dot_times_v(robot, data, _TASK_FRAMES)
+    return Terms(
+        data=data,
+        A=_ang_lin(rb.ccrba(robot, data)),
+        Adot_v=_ang_lin(rb.centroidal_momentum_bias(robot, data)),
+        J=_ang_lin(J, axis=1),
+        Jdot_v=_ang_lin(Jdv, axis=1),
+        point_J=rb.frame_jacobian(robot, data, CORNER_SITES)[:, :3],
+    )
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
 class StandingController:
-    """Momentum-based standing controller for Atlas (static configuration).
+    """Momentum-based standing controller for Atlas (static configuration; protocol of
+    :mod:`jaxloco.protocol`).
+
+    Instances compare and hash by identity (a jit static argument is the instance itself).
 
     Attributes:
       robot: the :class:`jaxloco.robot.Robot`.
@@ -180,13 +258,11 @@ class StandingController:
       max_iter: QP iteration cap per tick (Newton steps or ADMM iterations).
       tol: QP tolerance.
       solver_options: extra keyword arguments for the QP solver (a tuple of pairs);
-        defaults to :data:`FAST_QP_OPTIONS` for the condensed ``jaxloco`` solve.
+        ``None``: :data:`FAST_QP_OPTIONS` for the condensed ``jaxloco`` solve, else none
+        (see :attr:`qp_options`).
       formulation: ``"condensed"`` (default: box QP in ``rho``,
         :func:`~jaxloco.control.momentum.solve_condensed`) or ``"full"`` (the QP over
         ``(vdot, rho)``, :func:`~jaxloco.control.momentum.solve`); same minimiser.
-      reuse_data: read the rigid-body terms from the ``mjx_data`` passed in (it must hold
-        MJX's position and velocity stages at its ``qpos``/``qvel``, as after
-        ``mjx.forward`` or inside :func:`jaxloco.sim.simulate`); ``False`` recomputes them.
     """
 
     robot: rb.Robot
@@ -195,74 +271,61 @@ class StandingController:
     tol: float = 1e-4
     solver_options: tuple | None = None
     formulation: str = "condensed"
-    reuse_data: bool = True
 
     def __post_init__(self):
         if self.formulation not in FORMULATIONS:
             raise ValueError(f"formulation must be one of {FORMULATIONS}; got {self.formulation!r}")
         condensed = self.formulation == "condensed"
-        momentum._check_solver(
+        momentum.check_solver(
             self.solver, momentum.CONDENSED_SOLVERS if condensed else momentum.SOLVERS
         )
         if int(self.max_iter) < 1:
             raise ValueError(f"max_iter must be >= 1; got {self.max_iter}")
-        if self.solver_options is None:
-            fast = self.solver == "jaxloco" and self.formulation == "condensed"
-            object.__setattr__(self, "solver_options", FAST_QP_OPTIONS if fast else ())
-        mj = self.robot.mj_model
-        for s in (*FEET, "pelvis", *CORNER_SITES):
+        for s in (*_TASK_FRAMES, *CORNER_SITES):
             self.robot.site_id(s)
-        hinge_dof = np.array([mj.jnt_dofadr[mj.actuator_trnid[i, 0]] for i in range(mj.nu)])
-        upper = [
-            i
-            for i, name in enumerate(self.robot.joint_names)
-            if name.startswith(UPPER_BODY_PREFIXES)
-        ]
-        object.__setattr__(self, "_actuator_dof", hinge_dof)
-        object.__setattr__(self, "_upper_dof", np.array([6 + i for i in upper], dtype=int))
-        object.__setattr__(self, "_upper_qpos", np.array([7 + i for i in upper], dtype=int))
-        lim = np.asarray(mj.actuator_ctrlrange)
-        object.__setattr__(self, "_ctrl_lo", lim[:, 0])
-        object.__setattr__(self, "_ctrl_hi", lim[:, 1])
-        ids = np.array([self.robot.site_id(s) for s in CORNER_SITES])
-        object.__setattr__(self, "_corner_ids", ids)
-        feet = [self.robot.site_id(s) for s in (*FEET, "pelvis")]
-        object.__setattr__(self, "_term_sites", np.array([*feet, *ids]))
-        object.__setattr__(self, "_mask", _terms.ancestor_mask(mj))
 
-    def _config(self):
-        return (
-            id(self.robot),
-            self.solver,
-            self.max_iter,
-            self.tol,
-            self.solver_options,
-            self.formulation,
-            self.reuse_data,
-        )
-
-    # Equal configurations are interchangeable (they share compiled closed loops).
-    def __hash__(self):
-        return hash(self._config())
-
-    def __eq__(self, other):
-        return isinstance(other, StandingController) and self._config() == other._config()
+    @property
+    def qp_options(self) -> tuple:
+        """The solver options used (``solver_options`` or its default)."""
+        if self.solver_options is not None:
+            return tuple(self.solver_options)
+        fast = self.solver == "jaxloco" and self.formulation == "condensed"
+        return FAST_QP_OPTIONS if fast else ()
 
     @property
     def n_rho(self) -> int:
         return len(CORNER_SITES) * ct.N_RAYS
 
     @property
+    def actuator_dofs(self) -> np.ndarray:
+        """``qvel`` index of each actuator's joint, ``(nu,)``."""
+        mj = self.robot.mj_model
+        return np.array([mj.jnt_dofadr[mj.actuator_trnid[i, 0]] for i in range(mj.nu)])
+
+    def _upper(self) -> list[int]:
+        names = self.robot.joint_names
+        return [i for i, n in enumerate(names) if n.startswith(UPPER_BODY_PREFIXES)]
+
+    @property
     def upper_body_dofs(self) -> np.ndarray:
         """``qvel`` indices of the upper-body posture task (back, arms, neck)."""
-        return self._upper_dof
+        return np.array([6 + i for i in self._upper()], dtype=int)
+
+    @property
+    def upper_body_qpos(self) -> np.ndarray:
+        """``qpos`` indices of the upper-body joints."""
+        return np.array([7 + i for i in self._upper()], dtype=int)
+
+    @property
+    def ctrl_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """Actuator torque limits ``(lo, hi)``, ``(nu,)`` each, N m."""
+        lim = np.asarray(self.robot.mj_model.actuator_ctrlrange)
+        return lim[:, 0], lim[:, 1]
 
     def default_params(self, q=None) -> StandingParams:
         """Parameters for standing at ``q`` (default: the ``stand`` keyframe): the CoM and
         pelvis orientation at ``q`` (computed on the host by MuJoCo C) become the
         references, its upper-body angles the nominal posture."""
-        import mujoco
-
         q = np.asarray(self.robot.keyframes["stand"] if q is None else q, float)
         mj = self.robot.mj_model
         d = mujoco.MjData(mj)
@@ -274,50 +337,27 @@ class StandingController:
         return StandingParams(
             com_ref=jnp.asarray(d.subtree_com[1], dt),
             pelvis_R_ref=jnp.asarray(R, dt),
-            q_upper_ref=jnp.asarray(q[self._upper_qpos], dt),
+            q_upper_ref=jnp.asarray(q[self.upper_body_qpos], dt),
         )
 
-    def init(self, params: StandingParams, data: mjx.Data) -> ControllerState:
-        """Initial controller state (cold warm start, zero diagnostics)."""
+    def init(self, params: StandingParams, obs: RobotObs) -> ControllerState:
+        """Initial controller state: a cold warm start (protocol ``init``)."""
         del params
-        nv, nu = self.robot.nv, self.robot.nu
-        dt = data.qvel.dtype
-        n = nv + self.n_rho
-        m = 6
-        z = jnp.zeros
+        dt = jnp.asarray(obs.qvel).dtype
         if self.formulation == "condensed":
-            warm = momentum.init_warm_start_condensed(self.n_rho, self.solver, dt)
-        else:
-            qp0 = momentum.MomentumQP(
-                z((n, n), dt), z(n, dt), z((m, n), dt), z(m, dt), z(n, dt), z(n, dt)
-            )
-            warm = momentum.init_warm_start(qp0, self.solver)
-        info = TickInfo(
-            com=z(3, dt),
-            icp=z(2, dt),
-            cop=z(3, dt),
-            cop_des=z(2, dt),
-            forces=z((len(CORNER_SITES), 3), dt),
-            tau=z(nu, dt),
-            qp=momentum.QPInfo(jnp.int32(0), jnp.bool_(False), jnp.int32(0), z((), dt), z((), dt)),
-            ldot_des=z(3, dt),
-            vdot=z(nv, dt),
-            saturated=jnp.bool_(False),
+            return ControllerState(momentum.init_warm_start_condensed(self.n_rho, self.solver, dt))
+        n, m, z = self.robot.nv + self.n_rho, 6, jnp.zeros
+        qp0 = momentum.MomentumQP(
+            z((n, n), dt), z(n, dt), z((m, n), dt), z(m, dt), z(n, dt), z(n, dt)
         )
-        return ControllerState(warm, info)
+        return ControllerState(momentum.init_warm_start(qp0, self.solver))
 
-    def terms(self, data: mjx.Data) -> _terms.Terms:
-        """The tick's rigid-body terms: read from ``data`` (``reuse_data``) or recomputed
-        from its ``qpos``/``qvel``."""
-        robot = self.robot
-        if self.reuse_data:
-            return _terms.from_data(robot.model, robot.mj_model, data, self._term_sites, self._mask)
-        return _terms.compute(
-            robot.model, robot.mj_model, data.qpos, data.qvel, self._term_sites, self._mask
-        )
+    def terms(self, obs: RobotObs) -> Terms:
+        """The tick's rigid-body terms (one :class:`~jaxloco.robot.RobotData`)."""
+        return _terms(self.robot, robot_data(self.robot, obs))
 
-    def build_qp(self, params: StandingParams, data: mjx.Data):
-        """Assemble the momentum QP (3.3.3) for the state in ``data``.
+    def build_qp(self, params: StandingParams, terms: Terms):
+        """Assemble the momentum QP (3.3.3) for the state of ``terms``.
 
         Returns:
           ``(qp, aux)`` with the :class:`~jaxloco.control.momentum.MomentumQP` and a dict of
@@ -325,154 +365,128 @@ class StandingController:
         """
         robot = self.robot
         nv = robot.nv
+        data = terms.data
         q, v = data.qpos, data.qvel
         dt = v.dtype
-        T = self.terms(data)
-        J_l, J_r, J_p = T.J[0], T.J[1], T.J[2]
-        b_l, b_r, b_p = T.Jdot_v[0], T.Jdot_v[1], T.Jdot_v[2]
-        A, Adot_v = T.A, T.Adot_v
-        site_R = T.site_R
         mass = jnp.asarray(robot.total_mass, dt)
-        com = T.com
-        h = A @ v
-        k_ang, lin = h[:3], h[3:]
-        comd = lin / mass
+        com = data.com
+        h = terms.A @ v
+        k_ang, comd = h[:3], h[3:] / mass
 
         # --- desired momentum rate (3.15), (3.16) ------------------------------------
-        g = jnp.abs(params.gravity[2])
-        z = jnp.maximum(com[2] - params.ground_z, 0.1)
-        omega = jnp.sqrt(g / z)
-        xi = com[:2] + comd[:2] / omega
-        xi_r = params.com_ref[:2]
-        cop_des = xi + params.k_xi * (xi - xi_r)  # xi_dot_r = 0 when standing
-        pts = T.site_pos[self._corner_ids]
-        active = params.contact_active.astype(bool)
-        big = jnp.asarray(1e6, dt)
-        lo = jnp.min(jnp.where(active[:, None], pts[:, :2], big), axis=0)
-        hi = jnp.max(jnp.where(active[:, None], pts[:, :2], -big), axis=0)
-        cop_des = jnp.clip(cop_des, lo, hi)
-        ldot_xy = mass * g / z * (com[:2] - cop_des)
-        ldot_z = mass * (params.kp_z * (params.com_ref[2] - com[2]) - params.kd_z * comd[2])
-        ldot_des = jnp.concatenate([ldot_xy, ldot_z[None]])
-        kdot_des = -params.kd_k * k_ang
+        corner_ids = np.array([robot.site_id(s) for s in CORNER_SITES])
+        pts = data.site_pos[corner_ids]
+        support = support_box(pts, params.contact_active)
+        ldot_des, cop_des, xi = desired_momentum_rate(
+            params, com, comd, mass, support, params.com_ref[:2], jnp.zeros(2, dt)
+        )
+        hdot_des = jnp.concatenate([-params.kd_k * k_ang, ldot_des])
 
         # --- motion tasks (Table 3.1) ------------------------------------------------
         soft = [
             (
-                tk.momentum_rate_task(A, Adot_v, jnp.concatenate([kdot_des, ldot_des]), tk.LINEAR),
+                tk.momentum_rate_task(terms.A, terms.Adot_v, hdot_des, tk.LINEAR),
                 params.w_linear_momentum,
             ),
             (
-                tk.momentum_rate_task(A, Adot_v, jnp.concatenate([kdot_des, ldot_des]), tk.ANGULAR),
+                tk.momentum_rate_task(terms.A, terms.Adot_v, hdot_des, tk.ANGULAR),
                 params.w_angular_momentum,
             ),
         ]
-        for site, J, b in (("l_sole", J_l, b_l), ("r_sole", J_r, b_r)):
+        for k, site in enumerate(_TASK_FRAMES):
             sid = robot.site_id(site)
-            R = site_R[sid]
-            Jb, bb, twist = tk.body_jacobian(R, J, b, v)
-            a_des = tk.se3_pd(
-                R,
-                T.site_pos[sid],
-                twist,
-                R,
-                T.site_pos[sid],
-                kp_angular=params.kp_foot_ang,
-                kp_linear=params.kp_foot_lin,
-                kd_angular=params.kd_foot_ang,
-                kd_linear=params.kd_foot_lin,
-            )
-            soft.append((tk.spatial_acceleration_task(Jb, bb, a_des), params.w_foot))
-        sid = robot.site_id("pelvis")
-        R = site_R[sid]
-        Jb, bb, twist = tk.body_jacobian(R, J_p, b_p, v)
-        a_des = tk.se3_pd(
-            R,
-            T.site_pos[sid],
-            twist,
-            params.pelvis_R_ref,
-            T.site_pos[sid],
-            kp_angular=params.kp_pelvis,
-            kd_angular=params.kd_pelvis,
-        )
-        soft.append((tk.spatial_acceleration_task(Jb, bb, a_des, tk.ANGULAR), params.w_pelvis))
-        up_v = self._upper_dof
+            R, p = data.site_R[sid], data.site_pos[sid]
+            Jb, bb, twist = tk.body_jacobian(R, terms.J[k], terms.Jdot_v[k], v)
+            if site == "pelvis":
+                a_des = tk.se3_pd(
+                    R,
+                    p,
+                    twist,
+                    params.pelvis_R_ref,
+                    p,
+                    kp_angular=params.kp_pelvis,
+                    kd_angular=params.kd_pelvis,
+                )
+                task = tk.spatial_acceleration_task(Jb, bb, a_des, tk.ANGULAR)
+                soft.append((task, params.w_pelvis))
+            else:
+                a_des = tk.se3_pd(
+                    R,
+                    p,
+                    twist,
+                    R,
+                    p,
+                    kp_angular=params.kp_foot_ang,
+                    kp_linear=params.kp_foot_lin,
+                    kd_angular=params.kd_foot_ang,
+                    kd_linear=params.kd_foot_lin,
+                )
+                soft.append((tk.spatial_acceleration_task(Jb, bb, a_des), params.w_foot))
+        up_v = self.upper_body_dofs
         vdot_up = tk.joint_pd(
-            q[self._upper_qpos], v[up_v], params.q_upper_ref, params.kp_joint, params.kd_joint
+            q[self.upper_body_qpos], v[up_v], params.q_upper_ref, params.kp_joint, params.kd_joint
         )
         soft.append((tk.joint_acceleration_task(nv, up_v, vdot_up), params.w_joint))
 
         # --- contacts (3.13), (3.14) -------------------------------------------------
-        normals = site_R[self._corner_ids][:, :, 2]
+        normals = data.site_R[corner_ids][:, :, 2]
         basis = ct.friction_cone_basis(normals, params.mu)  # (8, 4, 3)
         grasp = ct.stacked_grasp_map(pts, com, basis)
-        rho_max = ct.rho_max(active, params.max_normal_force, params.mu).reshape(-1)
+        rho_max = ct.rho_max(params.contact_active, params.max_normal_force, params.mu)
         qp = momentum.assemble(
-            A=A,
-            Adot_v=Adot_v,
+            A=terms.A,
+            Adot_v=terms.Adot_v,
             grasp=grasp,
             mass=mass,
             gravity=params.gravity,
-            rho_max=rho_max,
+            rho_max=rho_max.reshape(-1),
             soft=soft,
             c_vdot=params.c_vdot,
             c_rho=params.c_rho,
         )
-        aux = dict(
-            com=com,
-            icp=xi,
-            cop_des=cop_des,
-            pts=pts,
-            basis=basis,
-            ldot_des=ldot_des,
-            terms=T,
-            point_jac=T.J[3:, 3:],
-        )
+        aux = dict(com=com, icp=xi, cop_des=cop_des, pts=pts, basis=basis, ldot_des=ldot_des)
         return qp, aux
 
-    def __call__(self, params: StandingParams, state: ControllerState, data: mjx.Data):
-        """One controller tick: ``(params, state, mjx_data) -> (state, ctrl)``.
-
-        Args:
-          params: :class:`StandingParams` of this world.
-          state: :class:`ControllerState` from :meth:`init` or the previous tick.
-          data: the world's ``mjx.Data``: with ``reuse_data`` after MJX's position and
-            velocity stages (``mjx.forward``), else only ``qpos`` and ``qvel`` are read.
-
-        Returns:
-          ``(state, ctrl)`` with ``ctrl`` the ``(nu,)`` actuator torques, N m.
-        """
-        state, ctrl, _, _ = self.tick(params, state, data)
-        return state, ctrl
-
-    def tick(self, params: StandingParams, state: ControllerState, data: mjx.Data):
-        """:meth:`__call__` that also returns the QP and intermediate terms.
-
-        Returns:
-          ``(state, ctrl, qp, aux)``; ``aux`` adds ``tau_full`` (``(nv,)`` inverse-dynamics
-          output before clipping, floating-base residual first) and ``x`` (QP solution).
-        """
-        robot = self.robot
-        qp, aux = self.build_qp(params, data)
+    def _solve(self, qp, warm):
+        nv = self.robot.nv
+        options = dict(self.qp_options)
         solve = momentum.solve
-        options = dict(self.solver_options)
         if self.formulation == "condensed":
-            solve = functools.partial(momentum.solve_condensed, nv=robot.nv)
+            solve = functools.partial(momentum.solve_condensed, nv=nv)
         elif self.solver == "jaxloco":
             # The contact weights (last) have a diagonal cost decoupled from vdot (3.3.3).
-            options.setdefault("diagonal_tail", qp.q.shape[-1] - robot.nv)
-        x, warm, qinfo = solve(
-            qp, state.warm, solver=self.solver, max_iter=self.max_iter, tol=self.tol, **options
-        )
+            options.setdefault("diagonal_tail", qp.q.shape[-1] - nv)
+        return solve(qp, warm, solver=self.solver, max_iter=self.max_iter, tol=self.tol, **options)
+
+    def tick(self, params: StandingParams, cstate: ControllerState, obs: RobotObs):
+        """:meth:`step` that also returns the QP and intermediate terms.
+
+        Returns:
+          ``(cstate, ctrl, info, extras)``; ``extras`` holds ``qp``, ``x`` (QP solution),
+          ``terms`` (:class:`Terms`), ``pts``, and ``tau_full`` (``(nv,)`` inverse-dynamics
+          output before clipping, floating-base residual first).
+        """
+        robot = self.robot
+        terms = self.terms(obs)
+        qp, aux = self.build_qp(params, terms)
+        x, warm, qinfo = self._solve(qp, cstate.warm)
         vdot, rho = momentum.split(x, robot.nv)
         rho = jnp.clip(rho, 0.0, qp.ub[robot.nv :])
         forces = ct.contact_forces(aux["basis"], rho.reshape(len(CORNER_SITES), ct.N_RAYS))
-        tau_full = _terms.inverse_dynamics(aux["terms"], vdot, aux["point_jac"], forces)
-        tau = tau_full[self._actuator_dof]
-        ctrl = jnp.clip(tau, self._ctrl_lo, self._ctrl_hi)
+        wrenches = {
+            s: jnp.concatenate([forces[i], jnp.zeros_like(forces[i])])
+            for i, s in enumerate(CORNER_SITES)
+        }
+        # MuJoCo applies the passive joint damping itself: compensate it (3.3.4).
+        tau_full = rb.rnea(robot, terms.data, vdot, wrenches) - terms.data.passive
+        tau = tau_full[self.actuator_dofs]
+        lo, hi = self.ctrl_range
+        ctrl = jnp.clip(tau, lo, hi)
         ctrl = jnp.where(jnp.all(jnp.isfinite(ctrl)), ctrl, 0.0)
+        f_t = jnp.linalg.norm(forces[:, :2], axis=-1)
         info = TickInfo(
             com=aux["com"],
+            com_ref=params.com_ref,
             icp=aux["icp"],
             cop=ct.center_of_pressure(aux["pts"], forces),
             cop_des=aux["cop_des"],
@@ -481,7 +495,23 @@ class StandingController:
             qp=qinfo,
             ldot_des=aux["ldot_des"],
             vdot=vdot,
-            saturated=jnp.any((tau <= self._ctrl_lo) | (tau >= self._ctrl_hi)),
+            saturated=jnp.any((tau <= lo) | (tau >= hi)),
+            cone_violation=jnp.max(f_t - params.mu * forces[:, 2]),
         )
-        aux = dict(aux, tau_full=tau_full, x=x)
-        return ControllerState(warm, info), ctrl, qp, aux
+        extras = dict(qp=qp, x=x, terms=terms, pts=aux["pts"], tau_full=tau_full)
+        return ControllerState(warm), ctrl, info, extras
+
+    def step(self, params: StandingParams, cstate: ControllerState, obs: RobotObs):
+        """One controller tick (protocol ``step``).
+
+        Args:
+          params: :class:`StandingParams` of this world.
+          cstate: :class:`ControllerState` from :meth:`init` or the previous tick.
+          obs: the world's :class:`~jaxloco.control.obs.RobotObs`.
+
+        Returns:
+          ``(cstate, ctrl, info)``: ``ctrl`` the ``(nu,)`` actuator torques (N m),
+          ``info`` a :class:`TickInfo`.
+        """
+        cstate, ctrl, info, _ = self.tick(params, cstate, obs)
+        return cstate, ctrl, info

@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from jaxloco._checks import check_positive, check_trailing
@@ -31,6 +32,18 @@ N_RAYS = 4
 """Extreme rays per contact point (3.3.2)."""
 
 N_POINTS_PER_FOOT = 4
+
+CORNER_SITES = (
+    "l_heel_outer",
+    "l_heel_inner",
+    "l_toe_outer",
+    "l_toe_inner",
+    "r_heel_outer",
+    "r_heel_inner",
+    "r_toe_outer",
+    "r_toe_inner",
+)
+"""Contact points of Atlas: the four sole corners of each foot (MJCF sites; thesis 3.4)."""
 
 # Sole-frame corners (x, y, z) of Atlas's left sole: heel/toe x = -/+0.1302,
 # outer y = +0.066, inner y = -0.0626. The right sole mirrors y.
@@ -222,3 +235,21 @@ def world_points(contacts: ContactPoints, site_xpos, site_xmat) -> tuple[jax.Arr
     r = pos + jnp.einsum("kij,kj->ki", rot, jnp.asarray(contacts.local, pos.dtype))
     n = jnp.einsum("kij,kj->ki", rot, jnp.asarray(contacts.normal_local, pos.dtype))
     return r, n
+
+
+def corner_positions(robot, q=None) -> np.ndarray:
+    """World positions of the contact points (:data:`CORNER_SITES`) at ``q`` (default: the
+    ``stand`` keyframe), computed on the host by MuJoCo C.
+
+    Args:
+      robot: a :class:`jaxloco.robot.Robot` with the corner sites.
+      q: qpos, shape (nq,).
+
+    Returns:
+      ``(8, 3)`` array, metres, world frame.
+    """
+    mj = robot.mj_model
+    d = mujoco.MjData(mj)
+    d.qpos[:] = np.asarray(robot.keyframes["stand"] if q is None else q, float)
+    mujoco.mj_kinematics(mj, d)
+    return np.array([d.site_xpos[robot.site_id(s)] for s in CORNER_SITES])

@@ -35,6 +35,8 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
+from jaxloco import qp as jqp
+from jaxloco.control import boxqp
 from jaxloco.control.tasks import MotionTask, soft_cost
 
 SOLVERS = ("jaxloco", "boxosqp")
@@ -161,14 +163,12 @@ def _primal_residual(qp: MomentumQP, x):
 def init_warm_start(qp: MomentumQP, solver: str = "jaxloco", rho: float = 0.1):
     """A warm-start state equivalent to a cold start (zeros), with the solver's pytree
     structure, so it can sit in a ``lax.scan`` carry from the first tick."""
-    _check_solver(solver)
+    check_solver(solver)
     n, m = qp.q.shape[-1], qp.f.shape[-1]
     dt = qp.q.dtype
     if solver == "jaxloco":
-        from jaxloco.qp import QPSolution
-
         z = jnp.zeros((0,), dt)
-        return QPSolution(
+        return jqp.QPSolution(
             x=jnp.zeros(n, dt),
             y=jnp.zeros(m, dt),
             z=z,
@@ -181,7 +181,7 @@ def init_warm_start(qp: MomentumQP, solver: str = "jaxloco", rho: float = 0.1):
             objective=jnp.asarray(0.0, dt),
             rho=jnp.asarray(rho, dt),
         )
-    from jaxopt._src.base import KKTSolution
+    from jaxopt.base import KKTSolution  # optional dependency (the "control" extra)
 
     zeros_box = jnp.zeros(m + n, dt)
     return KKTSolution(
@@ -189,7 +189,8 @@ def init_warm_start(qp: MomentumQP, solver: str = "jaxloco", rho: float = 0.1):
     )
 
 
-def _check_solver(solver: str, allowed=SOLVERS) -> None:
+def check_solver(solver: str, allowed=SOLVERS) -> None:
+    """``ValueError`` unless ``solver`` is one of ``allowed``."""
     if solver not in allowed:
         raise ValueError(f"solver must be one of {allowed}; got {solver!r}")
 
@@ -218,10 +219,8 @@ def solve(
       ``(x, warm, info)``: the solution ``(vdot, rho)`` stacked, the new warm start and a
       :class:`QPInfo`.
     """
-    _check_solver(solver)
+    check_solver(solver)
     if solver == "jaxloco":
-        from jaxloco import qp as jqp
-
         sol = jqp.solve(
             qp.P,
             qp.q,
@@ -244,7 +243,7 @@ def solve(
         )
         return x, sol, info
 
-    from jaxopt import BoxOSQP
+    from jaxopt import BoxOSQP  # optional dependency (the "control" extra)
 
     options.setdefault("eq_qp_solve", "lu")
     box = BoxOSQP(tol=tol, maxiter=max_iter, **options)
@@ -343,7 +342,7 @@ def condense(qp: MomentumQP, nv: int) -> CondensedQP:
 
 def init_warm_start_condensed(n_rho: int, solver: str = "jaxloco", dtype=jnp.float32, rho=0.1):
     """:func:`init_warm_start` for the condensed QP (``n_rho`` variables, no equalities)."""
-    _check_solver(solver, CONDENSED_SOLVERS)
+    check_solver(solver, CONDENSED_SOLVERS)
     z = jnp.zeros
     if solver == "newton":
         return z(n_rho, dtype)
@@ -385,11 +384,9 @@ def solve_condensed(
     Returns:
       ``(x, warm, info)`` with ``x = (vdot, rho)`` of the full QP.
     """
-    _check_solver(solver, CONDENSED_SOLVERS)
+    check_solver(solver, CONDENSED_SOLVERS)
     c = condense(qp, nv)
     if solver == "newton":
-        from jaxloco.control import boxqp
-
         res = boxqp.solve(c.W, c.e, c.g, c.lb, c.ub, warm, max_iter=max_iter, tol=tol, **options)
         rho, warm = res.x, res.x
         info = QPInfo(res.status, res.status == SOLVED, res.iterations, res.residual, res.residual)

@@ -1,13 +1,17 @@
-"""Joint-space dynamics on MJX: mass matrix, bias forces, inverse dynamics.
+"""Joint-space dynamics from :class:`~jaxloco.robot.forward.RobotData`: ``crba``, ``nle``,
+``rnea`` (Pinocchio's algorithm names).
 
 Equations of motion (thesis (3.1)), in MuJoCo ``qpos``/``qvel`` coordinates::
 
     M(q) vdot + c(q, v) = S^T tau + sum_i J_i(q)^T w_i
 
-with ``c`` the Coriolis, centrifugal and gravity terms (``bias_forces``), ``J_i`` the
-world-aligned Jacobian of contact frame ``i`` and ``w_i = [f_i; n_i]`` the contact wrench
-(force, then torque about the frame origin, both in world coordinates). Joint damping and
-other passive forces are not part of ``c`` (as in MuJoCo's ``qfrc_bias``).
+with ``c`` the Coriolis, centrifugal and gravity terms (:func:`nle`), ``J_i`` the
+world-aligned Jacobian of contact frame ``i`` ([linear; angular] rows) and
+``w_i = [f_i; n_i]`` the contact wrench (force, then torque about the frame origin, both in
+world coordinates). Joint damping and other passive forces are not part of ``c`` (as in
+MuJoCo's ``qfrc_bias``); they are ``data.passive``. Generalised forces are dual to ``v``:
+the first three are world-frame forces on the floating base, the next three base-frame
+torques.
 """
 
 from __future__ import annotations
@@ -16,70 +20,52 @@ from collections.abc import Mapping
 
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
 
-from jaxloco.robot.kinematics import (
-    _check_q,
-    _check_qv,
-    _check_vector,
-    _composite,
-    _site_jacobian_world,
-    _velocity,
-)
+from jaxloco.robot.forward import RobotData, check_vector
+from jaxloco.robot.kinematics import frame_jacobian
 from jaxloco.robot.model import Robot
 
 
-def mass_matrix(robot: Robot, q: jax.Array) -> jax.Array:
-    """Joint-space mass matrix by the composite-rigid-body algorithm (MJX ``crb``).
-
-    Args:
-      robot: the robot.
-      q: qpos, shape (nq,).
+def crba(robot: Robot, data: RobotData) -> jax.Array:
+    """Joint-space mass matrix ``M(q)`` by the composite-rigid-body algorithm (MJX ``crb``,
+    run by :func:`~jaxloco.robot.forward`).
 
     Returns:
       M(q), shape (nv, nv), symmetric positive definite (includes ``dof_armature``).
       Thesis (3.1).
     """
-    _check_q(robot, q)
-    d = _composite(robot, q)
-    return mjx.full_m(robot.model, d)
+    del robot
+    return data.M
 
 
-def bias_forces(robot: Robot, q: jax.Array, v: jax.Array) -> jax.Array:
-    """Coriolis, centrifugal and gravity forces ``c(q, v)`` by RNEA with ``vdot = 0``.
-
-    Args:
-      robot: the robot.
-      q: qpos, shape (nq,).
-      v: qvel, shape (nv,).
+def nle(robot: Robot, data: RobotData) -> jax.Array:
+    """Nonlinear effects ``c(q, v)``: Coriolis, centrifugal and gravity forces, the RNEA
+    with ``vdot = 0`` (MuJoCo ``qfrc_bias``).
 
     Returns:
-      c(q, v), shape (nv,) (MuJoCo ``qfrc_bias``). Thesis (3.1).
+      c(q, v), shape (nv,). Thesis (3.1).
     """
-    _check_qv(robot, q, v)
-    d = mjx.rne(robot.model, _velocity(robot, q, v))
-    return d.qfrc_bias
+    del robot
+    return data.bias
 
 
-def inverse_dynamics(
+def rnea(
     robot: Robot,
-    q: jax.Array,
-    v: jax.Array,
+    data: RobotData,
     vdot: jax.Array,
     contact_wrenches: Mapping[str, jax.Array] | None = None,
 ) -> jax.Array:
-    """Generalised forces that produce ``vdot`` given contact wrenches (RNEA).
+    """Inverse dynamics: the generalised forces that produce ``vdot`` given contact wrenches.
 
-    ``tau = M(q) vdot + c(q, v) - sum_i J_i(q)^T w_i``, computed by the recursive
-    Newton-Euler algorithm (MJX ``rne`` with the acceleration term) plus the joint armature
-    times ``vdot`` (``M`` includes the armature, MuJoCo's ``mj_rne`` does not). The first six
-    entries are the force/torque the floating base would need; they are zero iff the contact
-    wrenches are consistent with the motion (thesis (3.3), section 3.3.4).
+    ``tau = M(q) vdot + c(q, v) - sum_i J_i(q)^T w_i``: the recursive Newton-Euler result
+    (MuJoCo's ``mj_rne`` with accelerations, plus the joint armature times ``vdot``), formed
+    from the terms :func:`~jaxloco.robot.forward` computed. The first six entries are the
+    force/torque the floating base would need; they vanish iff the contact wrenches are
+    consistent with the motion (thesis (3.3), section 3.3.4).
 
     Args:
       robot: the robot.
-      q: qpos, shape (nq,).
-      v: qvel, shape (nv,).
+      data: the state's :class:`RobotData`.
       vdot: qacc, shape (nv,).
       contact_wrenches: ``{frame: w}`` with ``w = [force (3); torque about the frame origin
         (3)]`` in world coordinates, N and N m. ``None`` for no contact.
@@ -87,16 +73,15 @@ def inverse_dynamics(
     Returns:
       tau, shape (nv,).
     """
-    _check_qv(robot, q, v)
-    _check_vector(vdot, robot.nv, "vdot (qacc)")
-    for frame, w in (contact_wrenches or {}).items():
+    check_vector(vdot, robot.nv, "vdot (qacc)")
+    wrenches = dict(contact_wrenches or {})
+    for frame, w in wrenches.items():
         robot.site_id(frame)
-        _check_vector(w, 6, f"contact_wrenches[{frame!r}]")
-    d = _velocity(robot, q, v)
-    vdot = jnp.asarray(vdot, d.qvel.dtype)
-    tau = mjx.rne(robot.model, d.replace(qacc=vdot), flg_acc=True).qfrc_bias
-    tau = tau + robot.model.dof_armature * vdot  # rotor inertia, as in mass_matrix
-    for frame, w in (contact_wrenches or {}).items():
-        J = _site_jacobian_world(robot, d, robot.site_id(frame))
-        tau = tau - J.T @ jnp.asarray(w, tau.dtype)
+        check_vector(w, 6, f"contact_wrenches[{frame!r}]")
+    vdot = jnp.asarray(vdot, data.M.dtype)
+    tau = data.M @ vdot + data.bias
+    if wrenches:
+        J = frame_jacobian(robot, data, tuple(wrenches))  # (k, 6, nv)
+        W = jnp.stack([jnp.asarray(w, tau.dtype) for w in wrenches.values()])
+        tau = tau - jnp.einsum("kin,ki->n", J, W)
     return tau
