@@ -54,8 +54,8 @@ print(json.dumps({"file": jaxloco.__file__, "models": str(MODELS_DIR), "modules"
 """
 
 
-def _check(cmd, **kw):
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, **kw)
+def _check(cmd, timeout=600, **kw):
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, **kw)
     assert out.returncode == 0, f"{cmd}\n{out.stdout[-2000:]}\n{out.stderr[-4000:]}"
     return out
 
@@ -146,5 +146,5 @@ def test_installed_wheel_runs_stand(installed, tmp_path):
     _, bin_dir, *_ = installed
     cmd = [str(bin_dir / "jaxloco"), "stand", "--batch", "2", "--duration", "0.5",
            "--out", str(tmp_path / "stand"), "--no-render"]  # fmt: skip
-    _check(cmd, cwd=tmp_path, env=_env())
+    _check(cmd, timeout=1800, cwd=tmp_path, env=_env())  # compiles the controller (minutes)
     assert (tmp_path / "stand" / "summary.json").is_file()
