@@ -1,10 +1,9 @@
 """experiments/report.py draws its figures from the committed result files, and those files
 follow the layout ``experiments/results/<benchmark>/<device>.json`` in strict JSON."""
 
+import importlib.util
 import json
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,7 +26,8 @@ def test_result_files_are_named_by_benchmark_and_device():
         if folder.name in FOLDERS:
             continue
         for path in folder.iterdir():
-            device = path.stem.removesuffix("_params")
+            # <device>.json / .png, or an artefact of that run: <device>_<what> (a policy)
+            device = path.stem.split("_")[0]
             assert device in DEVICES, path.relative_to(RESULTS)
     for path in RESULTS.rglob("*"):
         rel = str(path.relative_to(RESULTS))
@@ -40,14 +40,16 @@ def test_result_files_are_strict_json():
             _strict(path)
 
 
-def test_report_draws_every_figure(tmp_path):
-    out = subprocess.run(
-        [sys.executable, str(ROOT / "experiments" / "report.py"), "--out", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
+def _report_module():
+    spec = importlib.util.spec_from_file_location("report", ROOT / "experiments" / "report.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_report_draws_every_figure(tmp_path, capsys):
+    assert _report_module().main(["--out", str(tmp_path)]) == 0
+    assert "wrote" in capsys.readouterr().out
     for name in ("throughput", "qp", "closed_loop", "chapter4"):
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000, name
     lines = (tmp_path / "headlines.md").read_text().splitlines()
