@@ -65,4 +65,4 @@ warp-parts: $(STAMP)
 	bash experiments/gpu_stage_warp.sh pack .warp-dl/warp_lang-1.19.0-*.whl
 
 clean:
-	rm -rf $(VENV) .jax_cache results
+	rm -rf $(VENV) .jax_cache results build dist
