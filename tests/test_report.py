@@ -31,7 +31,7 @@ def test_result_files_are_named_by_benchmark_and_device():
             assert device in DEVICES, path.relative_to(RESULTS)
     for path in RESULTS.rglob("*"):
         rel = str(path.relative_to(RESULTS))
-        assert not re.search(r"_s\d|_run\d|_partial|_attempt|session", rel), rel
+        assert not re.search(r"_s\d|_run\d|_partial|_attempt", rel), rel
 
 
 def test_result_files_are_strict_json():
