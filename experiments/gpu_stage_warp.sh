@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# Warp on the GPU machine. warp-lang's wheel (149 MB) is more than one device call may carry
-# (64 MiB), so its core library travels xz-compressed (-9e: 78 MB) in two parts over two
-# consecutive calls on one warm machine: .warp1/ (21 MB) beside the .whl/ wheels, then
-# .warp2/ (the rest and the Python tree), both git-ignored and made here by `make
-# warp-parts`, i.e. `gpu_stage_warp.sh pack WHEEL`. On the GPU machine each call stashes
-# its parts in /tmp/wstage; once both are there the package is assembled in /tmp/site.
+# warp-lang (the optional `warp` extra) for an offline GPU host reached through uploads of
+# limited size. Its wheel is 149 MB, so its core library travels xz-compressed (-9e: 78 MB)
+# in two parts, uploaded one after the other to the same host: .warp1/ (21 MB) beside the
+# .whl/ wheels, then .warp2/ (the rest and the Python tree), both git-ignored and made here by
+# `make warp-parts`, i.e. `gpu_stage_warp.sh pack WHEEL`. On the GPU host each run stashes
+# the parts it finds in /tmp/wstage; once both are there the package is assembled in
+# /tmp/site. A host that can install warp-lang directly needs none of this.
 set -u
 want=51193b033509df05827af095933de82c92c6ca4a  # sha1 of warp.so.xz (warp-lang 1.19.0, xz -9e)
 if [ "${1:-}" = pack ]; then

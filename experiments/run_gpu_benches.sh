@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Runs the named benchmarks on a GPU machine of the device tool (see README "GPU").
+# Runs the named benchmarks on a GPU host without network access (see README "GPU").
 # Usage there: bash experiments/run_gpu_benches.sh OUTDIR "bench_vhip bench_qp ..." [SECONDS_EACH]
 # Each benchmark writes OUTDIR/<benchmark>/<device>.json (+ .png), the layout of
 # experiments/results/ (jaxloco.results_path), so OUTDIR's folders copy over it.
@@ -9,8 +9,8 @@
 # /tmp/site, so the benchmarks import jaxloco exactly as a user's installation would.
 set -u
 out=${1:?outdir}; names=${2:?names}; limit=${3:-150}
-# .whlgl/ (glfw, PyOpenGL: rendering only) is carried apart, so that a call carrying .whl/
-# and the first Warp part stays under the 64 MiB a call may carry.
+# .whlgl/ (glfw, PyOpenGL: rendering only) is kept apart from .whl/ so that runs which do not
+# render need not upload it (experiments/gpu_stage_warp.sh stages warp-lang the same way).
 for w in .whl .whlgl; do
     [ -d $w ] || continue
     python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
