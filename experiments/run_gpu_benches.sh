@@ -16,8 +16,8 @@ for w in .whl .whlgl; do
     python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
         --target /tmp/site $w/*.whl >/dev/null 2>&1 || { echo "wheel install failed ($w)"; exit 1; }
 done
-# A warm machine keeps /tmp/site from an earlier call (see experiments/gpu_stage_warp.sh);
-# --upgrade replaces the jaxloco installed there by an earlier call.
+# /tmp/site may hold packages from an earlier run on the same host (see gpu_stage_warp.sh);
+# --upgrade replaces the jaxloco an earlier run installed there.
 python3 -m pip install -q --no-index --no-deps --no-build-isolation --no-cache-dir --upgrade \
     --target /tmp/site . >/tmp/jaxloco-install.log 2>&1 \
     || { tail -20 /tmp/jaxloco-install.log; echo "jaxloco install failed"; exit 1; }
