@@ -320,3 +320,18 @@ def test_train_save_load_evaluate_end_to_end(tmp_path, train, capsys):
     for key in ("success_strict_capturable", "success_loose_capturable", "mean_return_all"):
         np.testing.assert_allclose(got["policy"][key], ref[key], rtol=1e-4, atol=1e-4)
     assert got["clipped_controller"] == doc["clipped_controller"]
+
+
+@pytest.mark.slow
+def test_committed_policy_reproduces_its_recorded_test_result(train):
+    """The committed CPU policy of seed 0, loaded on the env's own feature observation,
+    scores on the test set exactly what its training run recorded."""
+    results = REPO_ROOT / "experiments" / "results" / "train_vhip_ppo"
+    doc = json.loads((results / "cpu.json").read_text())
+    got = train.evaluate_saved(str(results / "cpu_policies" / "seed0"), doc["test_set"]["n_states"])
+    ref = doc["seeds"][0]["test"]["ppo_best_val"]
+    for key in ("success_strict_capturable", "success_loose_capturable"):
+        assert got["policy"][key] == pytest.approx(ref[key], abs=1e-9)
+    assert got["clipped_controller"]["success_strict_capturable"] == pytest.approx(
+        doc["clipped_controller"]["success_strict_capturable"], abs=1e-9
+    )
