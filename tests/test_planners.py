@@ -574,3 +574,33 @@ def test_solve_case_records_a_verified_plan_and_a_failure(tmp_path):
     path = pl.write_study(tmp_path / "study" / "cpu.json", {"t": math.inf}, "| a |\n")
     assert _strict(path.read_text()) == {"t": None}
     assert path.with_suffix(".md").read_text() == "| a |\n"
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        ["--timing", "fixed", "--durations", "1,nan,1,1"],
+        ["--timing", "fixed", "--durations", "1,-1,1,1"],
+        ["--timing", "fixed", "--durations", "1,x"],
+        ["--durations", "1,1,1,1"],  # durations need fixed timing
+        ["--timing", "fixed", "--durations", "1,1"],  # 4 pieces
+        ["--dx", "nan"],
+        ["--seed", "-1"],
+    ],
+)
+def test_cli_rejects_bad_options_before_solving(tmp_path, capsys, extra):
+    out = tmp_path / "plan.json"
+    try:
+        rc = cli.main(["plan", "--scenario", "1", "--out", str(out), *extra])
+    except SystemExit as e:  # argparse's own type checks
+        rc = e.code
+    assert rc == 2
+    assert "error" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_cli_refuses_an_out_path_below_a_file(tmp_path, capsys):
+    (tmp_path / "file").write_text("")
+    for out in (tmp_path, tmp_path / "file" / "plan.json"):
+        assert cli.main(["plan", "--scenario", "1", "--out", str(out)]) == 2
+        assert "--out" in capsys.readouterr().err

@@ -192,6 +192,9 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.is_dir():
         raise ValueError(f"--out {out} is a directory; give a file name")
+    blocked = next((p for p in out.parents if p.exists() and not p.is_dir()), None)
+    if blocked is not None:
+        raise ValueError(f"--out {out}: {blocked} is a file, not a folder")
     durations = None
     if args.durations_from:
         durations = [p["duration"] for p in load_plan(args.durations_from).get("pieces", [])]
