@@ -48,13 +48,12 @@ format: $(STAMP)
 warp: $(STAMP)
 	$(PY) -m pip install -q -c constraints.txt -e '.[$(EXTRAS),warp]'
 
-# Wheels for the GPU machine (cp312, no network there): see README "GPU".
-GPU_WHEELS := mujoco==3.17.0 mujoco-mjx==3.17.0 brax==0.14.2 gymnasium==1.4.0 jaxopt==0.8.5 \
-	qpax==0.1.4 glfw==2.11.1 pyopengl==3.1.10 trimesh==5.2.4 ml_collections==1.1.0 \
-	tensorboardx==2.6.5 cloudpickle==3.1.3 farama-notifications==0.0.6 flask==3.1.3 \
-	flask-cors==6.0.5 websockets==17.4 pytest==9.2.0 pluggy==1.7.0 iniconfig==2.3.1
+# Wheels for an offline GPU host whose image has JAX but not these (Python 3.12; README "GPU"),
+# at the versions of constraints.txt.
+GPU_WHEELS := mujoco mujoco-mjx brax gymnasium jaxopt qpax glfw pyopengl trimesh ml_collections \
+	tensorboardx cloudpickle farama-notifications flask flask-cors websockets pytest pluggy iniconfig
 PIP_CP312 := -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
-	--platform manylinux_2_28_x86_64
+	--platform manylinux_2_28_x86_64 -c constraints.txt
 
 gpu-wheels: $(STAMP)
 	$(PY) $(PIP_CP312) -d .whl $(GPU_WHEELS)
