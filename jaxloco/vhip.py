@@ -32,12 +32,14 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
-from jaxloco._checks import check_finite, check_positive, check_trailing
+from jaxloco._checks import batch_shape, check_param, check_trailing
 
 G = 9.81
 _EPS = 1e-12
+_A_MAX = 1e6  # |a| clamp [1/s]: keeps u ~ a^4 finite in float32 at c_x = 0
 
 
 def _split(x):
@@ -58,13 +60,13 @@ def _safe_div(num, den, eps=None):
     return num / den_safe
 
 
-def _validate(x, z_f=None, g=None):
-    x = check_trailing(x, 4, "x")
-    if g is not None:
-        check_positive(g, "g")
-    if z_f is not None:
-        check_positive(z_f, "z_f")
-    return x
+def _validate(x, finite=True, **params):
+    """``x`` ``(..., 4)`` and its per-world parameters (each > 0) by the broadcasting rule."""
+    x = check_trailing(x, 4, "x") if finite else jnp.asarray(x)
+    if x.ndim == 0 or x.shape[-1] != 4:
+        raise ValueError(f"x must have shape (..., 4); got shape {tuple(x.shape)}")
+    batch = x.shape[:-1]
+    return (x, *(check_param(v, k, batch, "positive") for k, v in params.items()))
 
 
 def dynamics(x, u, g=G):
@@ -80,11 +82,8 @@ def dynamics(x, u, g=G):
     Returns:
       ``xd`` shaped like ``x``.
     """
-    x = _validate(x, g=g)
-    return _dynamics(x, jnp.asarray(u), g)
-
-
-def _dynamics(x, u, g):
+    x, g = _validate(x, g=g)
+    u = check_param(u, "u", x.shape[:-1])
     c_x, c_z, cd_x, cd_z = _split(x)
     return jnp.stack([cd_x, cd_z, c_x * u, c_z * u - g], axis=-1)
 
@@ -102,11 +101,7 @@ def critical_height(x, g=G):
     Returns:
       ``(...)`` height [m].
     """
-    x = _validate(x, g=g)
-    return _critical_height(x, g)
-
-
-def _critical_height(x, g):
+    x, g = _validate(x, g=g)
     c_x, c_z, cd_x, cd_z = _split(x)
     t = jnp.clip(_safe_div(c_x, cd_x), -1e6, 1e6)  # = -T, minus the time to reach c_x = 0
     return c_z - cd_z * t - 0.5 * g * t * t
@@ -130,11 +125,7 @@ def height_trajectory(x, z_f, g=G):
     Returns:
       ``alpha`` ``(..., 4)`` = (alpha_0, alpha_1, alpha_2, alpha_3).
     """
-    x = _validate(x, z_f, g)
-    return _height_trajectory(x, z_f, g)
-
-
-def _height_trajectory(x, z_f, g):
+    x, z_f, g = _validate(x, z_f=z_f, g=g)
     c_x, c_z, cd_x, cd_z = _split(x)
     a = _safe_div(cd_x, c_x)
     b = cd_z - a * c_z
@@ -147,14 +138,7 @@ def _height_trajectory(x, z_f, g):
     beta2 = 24.0 * r1 - 4.0 * r2 - 60.0 * r3
     beta3 = -12.5 * r1 + 2.5 * r2 + 30.0 * r3
     inv_c = _safe_div(1.0, c_x, _EPS)
-    return jnp.stack(
-        [z_f, beta1 * inv_c, beta2 * inv_c**2, beta3 * inv_c**3],
-        axis=-1,
-    )
-
-
-def _polyval(alpha, c):
-    return alpha[..., 0] + c * (alpha[..., 1] + c * (alpha[..., 2] + c * alpha[..., 3]))
+    return jnp.stack([z_f, beta1 * inv_c, beta2 * inv_c**2, beta3 * inv_c**3], axis=-1)
 
 
 def orbital_energy(c_x, cd_x, alpha, g=G):
@@ -174,9 +158,10 @@ def orbital_energy(c_x, cd_x, alpha, g=G):
       ``(...)`` energy [m^4/s^2].
     """
     alpha = check_trailing(alpha, 4, "alpha")
-    c_x, cd_x = check_finite(c_x, "c_x"), check_finite(cd_x, "cd_x")
-    check_positive(g, "g")
-    f = _polyval(alpha, c_x)
+    batch = batch_shape(("c_x", c_x, 0), ("cd_x", cd_x, 0), ("alpha", alpha, 1))
+    c_x, cd_x = check_param(c_x, "c_x", batch), check_param(cd_x, "cd_x", batch)
+    g = check_param(g, "g", batch, "positive")
+    f = alpha[..., 0] + c_x * (alpha[..., 1] + c_x * (alpha[..., 2] + c_x * alpha[..., 3]))
     fp = alpha[..., 1] + c_x * (2.0 * alpha[..., 2] + 3.0 * c_x * alpha[..., 3])
     f_bar = f - fp * c_x
     integral = c_x**2 * (
@@ -202,14 +187,7 @@ def orbital_energy_control(x, z_f, g=G):
     Returns:
       ``u`` ``(...)`` [1/s^2]; may be negative (pulling on the ground).
     """
-    x = _validate(x, z_f, g)
-    return _orbital_energy_control(x, z_f, g)
-
-
-_A_MAX = 1e6  # |a| clamp [1/s]: keeps u ~ a^4 finite in float32 at c_x = 0
-
-
-def _orbital_energy_control(x, z_f, g):
+    x, z_f, g = _validate(x, z_f=z_f, g=g)
     c_x, c_z, cd_x, cd_z = _split(x)
     a = jnp.clip(_safe_div(cd_x, c_x), -_A_MAX, _A_MAX)
     b = cd_z - a * c_z
@@ -228,16 +206,24 @@ def clipped_control(x, z_f, g=G):
     Returns:
       ``u >= 0`` ``(...)`` [1/s^2].
     """
-    x = _validate(x, z_f, g)
-    return _clipped_control(x, z_f, g)
+    return jnp.maximum(orbital_energy_control(x, z_f, g), 0.0)
 
 
-def _clipped_control(x, z_f, g):
-    return jnp.maximum(_orbital_energy_control(x, z_f, g), 0.0)
+def roa_margin(x, z_f, g=G):
+    """Margin of the orbital energy controller's region of attraction (4.25).
 
+    ``7 g + 20 a b + sqrt(9 g^2 + 120 a^2 g z_f)`` with ``a``, ``b`` of (4.21); (4.25) holds
+    iff ``a < 0`` and the margin is ``<= 0``.
 
-def _roa_margin_orbital_energy(x, z_f, g):
-    """``7 g + 20 a b + sqrt(9 g^2 + 120 a^2 g z_f)``: (4.25) holds iff ``a < 0`` and this <= 0."""
+    Args:
+      x: state ``(..., 4)``.
+      z_f: desired final CoM height [m].
+      g: gravity magnitude.
+
+    Returns:
+      ``(...)`` margin [m/s^2].
+    """
+    x, z_f, g = _validate(x, z_f=z_f, g=g)
     c_x, c_z, cd_x, cd_z = _split(x)
     a = _safe_div(cd_x, c_x)
     b = cd_z - a * c_z
@@ -247,9 +233,10 @@ def _roa_margin_orbital_energy(x, z_f, g):
 def in_region_of_attraction(x, z_f, g=G, clipped=False):
     """Closed-form region of attraction of the orbital-energy controllers.
 
-    ``clipped=False``: (4.25), ``a < 0 and 7 g + 20 a b + sqrt(9 g^2 + 120 a^2 g z_f) <= 0``.
-    ``clipped=True``: (4.5) and (4.7), ``c_x cd_x < 0 and c_z,crit(x) > 0`` (section 4.6.2),
-    which is also the outer approximation of all balanceable states (Lemma 1).
+    ``clipped=False``: (4.25), ``a < 0 and 7 g + 20 a b + sqrt(9 g^2 + 120 a^2 g z_f) <= 0``
+    (see :func:`roa_margin`). ``clipped=True``: (4.5) and (4.7), ``c_x cd_x < 0 and
+    c_z,crit(x) > 0`` (section 4.6.2), which is also the outer approximation of all
+    balanceable states (Lemma 1).
 
     Args:
       x: state ``(..., 4)``.
@@ -260,16 +247,11 @@ def in_region_of_attraction(x, z_f, g=G, clipped=False):
     Returns:
       boolean ``(...)``.
     """
-    x = _validate(x, z_f, g)
-    return _in_roa(x, z_f, g, clipped)
-
-
-def _in_roa(x, z_f, g, clipped):
-    c_x, _, cd_x, _ = _split(x)
-    approaching = c_x * cd_x < 0.0
+    x, z_f, g = _validate(x, z_f=z_f, g=g)
+    approaching = x[..., 0] * x[..., 2] < 0.0
     if clipped:
-        return approaching & (_critical_height(x, g) > 0.0)
-    return approaching & (_roa_margin_orbital_energy(x, z_f, g) <= 0.0)
+        return approaching & (critical_height(x, g) > 0.0)
+    return approaching & (roa_margin(x, z_f, g) <= 0.0)
 
 
 # ----------------------------------------------------------------------------- simulation
@@ -305,7 +287,8 @@ def is_balanced(x_final, z_f, tolerance: BalanceTolerance = DEFAULT_TOLERANCE):
     Returns:
       boolean ``(...)``.
     """
-    c_x, c_z, cd_x, cd_z = _split(jnp.asarray(x_final))
+    x_final, z_f = _validate(x_final, finite=False, z_f=z_f)
+    c_x, c_z, cd_x, cd_z = _split(x_final)
     return (
         (jnp.abs(c_x) <= tolerance.c_x)
         & (jnp.abs(c_z - z_f) <= tolerance.c_z)
@@ -317,11 +300,18 @@ def is_balanced(x_final, z_f, tolerance: BalanceTolerance = DEFAULT_TOLERANCE):
 class SimulationResult(NamedTuple):
     """Outcome of :func:`simulate`; fields shaped ``x0.shape[:-1]`` unless noted.
 
+    Every world is exactly one of: ``balanced``; failed (``fell`` or ``pulled``, possibly
+    both); ``undecided``.
+
     Attributes:
       balanced: reached the horizon, never fell or pulled, end state within tolerance.
       final_state: ``(..., 4)`` state at the horizon (or where the rollout stopped).
       finished: the horizon was reached within the step budget (False: stalled or fell).
-      fell: ``c_z <= 0`` or ``|c_x| > 100 z_f`` or a non-finite state occurred.
+      fell: ``c_z <= 0``, ``|c_x| > 100 z_f``, a non-finite state, or ``|c| >
+        max_leg_length`` occurred.
+      pulled: the controller pulled on the ground (``min_u < -tolerance.pull g / z_f``).
+      undecided: neither balanced nor failed: no fall, no pull, but the end state is not
+        (yet) within tolerance or the step budget ran out. A longer horizon decides it.
       time: physical time reached [s].
       min_u: minimum of ``u`` seen (negative: the controller pulled on the ground).
       min_c_z: minimum CoM height [m].
@@ -337,6 +327,8 @@ class SimulationResult(NamedTuple):
     final_state: jax.Array
     finished: jax.Array
     fell: jax.Array
+    pulled: jax.Array
+    undecided: jax.Array
     time: jax.Array
     min_u: jax.Array
     min_c_z: jax.Array
@@ -363,9 +355,9 @@ def closed_loop_control(x, z_f, g, controller: str, max_leg_force=None):
       ``u`` ``(...)``.
     """
     if controller == "clipped":
-        u = _clipped_control(x, z_f, g)
+        u = clipped_control(x, z_f, g)
     elif controller == "orbital_energy":
-        u = _orbital_energy_control(x, z_f, g)
+        u = orbital_energy_control(x, z_f, g)
     else:
         raise ValueError(f"controller must be one of {_CONTROLLERS}; got {controller!r}")
     if max_leg_force is not None:
@@ -405,7 +397,7 @@ def sundman_rk4_step(control_fn, x, t, h, duration, g, omega_f):
     def f(y):
         u = control_fn(y)
         s = _time_scale(y, u, omega_f)
-        return s[..., None] * _dynamics(y, u, g), s, u
+        return s[..., None] * dynamics(y, u, g), s, u
 
     k1, s1, u1 = f(x)
     h = jnp.minimum(h, jnp.maximum(duration - t, 0.0) / s1)
@@ -416,6 +408,21 @@ def sundman_rk4_step(control_fn, x, t, h, duration, g, omega_f):
     x_new = x + hx / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     t_new = t + h / 6.0 * (s1 + 2.0 * s2 + 2.0 * s3 + s4)
     return x_new, t_new, u1
+
+
+def _rescale_horizontal(x):
+    """Scale ``(c_x, cd_x)`` by ``2^50`` once both are below ``1e8`` x the dtype's smallest
+    normal number.
+
+    The closed loop and the time scale depend on them only through ``a = cd_x / c_x``, which
+    is lost when both underflow (after ~15 s at the fixed point in float32); a horizontal
+    state below ``1e-30`` m is zero for every tolerance, so rescaling changes no outcome.
+    """
+    tiny = 1e8 * float(jnp.finfo(x.dtype).tiny)
+    small = jnp.maximum(jnp.abs(x[..., 0]), jnp.abs(x[..., 2])) < tiny
+    s = jnp.where(small, 2.0**50, 1.0).astype(x.dtype)
+    one = jnp.ones_like(s)
+    return x * jnp.stack([s, one, s, one], axis=-1)
 
 
 def default_max_steps(duration: float, dt: float) -> int:
@@ -450,32 +457,49 @@ def simulate(
     physical steps shrink automatically where the closed loop is stiff. Each world stops at
     the horizon ``duration``, when it falls, or when the step budget ``max_steps`` runs out
     (``finished=False``, never counted as balanced). ``balanced`` is defined in
-    :func:`is_balanced`. With ``max_leg_force`` (units of ``m g``) the input is saturated;
-    with ``max_leg_length`` [m], exceeding it counts as a failure (kinematic limit).
+    :func:`is_balanced`; a world that neither balanced nor fell nor pulled is ``undecided``
+    (typically one still on its way down a high cubic: a longer horizon decides it). With
+    ``max_leg_force`` (units of ``m g``) the input is saturated; with ``max_leg_length``
+    [m], exceeding it counts as a fall (kinematic limit).
 
     Args:
       x0: initial states ``(..., 4)``.
-      z_f: desired final height (scalar or broadcastable to ``x0.shape[:-1]``).
-      g: gravity magnitude (scalar or broadcastable).
+      z_f: desired final height [m], > 0, per world: broadcasts to ``x0.shape[:-1]``.
+      g: gravity magnitude [m/s^2], > 0, per world like ``z_f``.
       controller: ``"clipped"`` or ``"orbital_energy"``.
-      dt: fictitious-time step (equals the physical step at the fixed point) [s].
-      duration: horizon [s].
-      max_steps: step budget; default :func:`default_max_steps`.
+      dt: fictitious-time step (equals the physical step at the fixed point) [s], finite,
+        ``0 < dt <= duration``.
+      duration: horizon [s], finite and > 0.
+      max_steps: step budget (integer >= 1); default :func:`default_max_steps`.
       trajectory: also return a decimated trajectory (every ``decimation`` steps).
-      tolerance: end-state tolerances.
-      max_leg_force, max_leg_length: optional actuation / kinematic limits.
+      tolerance: end-state tolerances (finite, >= 0).
+      max_leg_force: leg-force limit in units of ``m g``, a number > 0; ``None`` or ``inf``:
+        no limit.
+      max_leg_length: limit on ``|c|`` [m], a number > 0; ``None`` or ``inf``: no limit.
       unroll: scan unroll factor (speed only).
 
     Returns:
       a :class:`SimulationResult`.
+
+    Raises:
+      ValueError: bad shapes (see the module's broadcasting rule), non-finite states,
+        ``z_f``/``g`` <= 0, or an option that is non-finite, out of range or not a number.
     """
     if controller not in _CONTROLLERS:
         raise ValueError(f"controller must be one of {_CONTROLLERS}; got {controller!r}")
-    x0 = _validate(x0, z_f, g)
-    if not (dt > 0 and duration > 0):
-        raise ValueError(f"dt and duration must be > 0; got dt={dt}, duration={duration}")
-    if max_steps is None:
-        max_steps = default_max_steps(duration, dt)
+    x0, z_f, g = _validate(x0, z_f=z_f, g=g)
+    duration = _option(duration, "duration")
+    dt = _option(dt, "dt")
+    if dt > duration:
+        raise ValueError(f"dt must be <= duration; got dt={dt}, duration={duration}")
+    max_steps = default_max_steps(duration, dt) if max_steps is None else max_steps
+    max_steps, decimation, unroll = (
+        _count(v, k)
+        for k, v in (("max_steps", max_steps), ("decimation", decimation), ("unroll", unroll))
+    )
+    tolerance = BalanceTolerance(
+        *(_option(v, f"tolerance.{k}", 0.0) for k, v in tolerance._asdict().items())
+    )
     dtype = x0.dtype if jnp.issubdtype(x0.dtype, jnp.floating) else jnp.float32
     x0 = x0.astype(dtype)
     batch = x0.shape[:-1]
@@ -486,16 +510,42 @@ def simulate(
         z_f,
         g,
         controller,
-        float(dt),
-        float(duration),
-        int(max_steps),
+        dt,
+        duration,
+        max_steps,
         bool(trajectory),
-        int(decimation),
+        decimation,
         tolerance,
-        None if max_leg_force is None else float(max_leg_force),
-        None if max_leg_length is None else float(max_leg_length),
-        int(unroll),
+        _limit(max_leg_force, "max_leg_force"),
+        _limit(max_leg_length, "max_leg_length"),
+        unroll,
     )
+
+
+def _option(v, name: str, low: float | None = None) -> float:
+    """A finite real scalar option, > 0 (or >= ``low`` when given)."""
+    if np.ndim(v) != 0 or isinstance(v, jax.core.Tracer):
+        raise ValueError(f"{name} must be a real number; got {v!r}")
+    v = float(v)
+    ok = math.isfinite(v) and (v > 0 if low is None else v >= low)
+    if not ok:
+        raise ValueError(
+            f"{name} must be finite and {'> 0' if low is None else f'>= {low}'}; got {v}"
+        )
+    return v
+
+
+def _count(v, name: str) -> int:
+    if isinstance(v, bool) or int(v) != v or v < 1:
+        raise ValueError(f"{name} must be an integer >= 1; got {v!r}")
+    return int(v)
+
+
+def _limit(v, name: str) -> float | None:
+    """An optional limit: ``None`` or ``inf`` (none), else finite and > 0."""
+    if v is None or (np.ndim(v) == 0 and float(v) == math.inf):
+        return None
+    return _option(v, name)
 
 
 @functools.partial(jax.jit, static_argnums=tuple(range(3, 13)))
@@ -531,6 +581,7 @@ def _simulate(
         x, t, fell, min_u, min_cz, max_cz, peak_f, max_leg, n = carry
         active = (t < duration * (1.0 - 1e-7)) & ~fell
         x_new, t_new, u = sundman_rk4_step(control, x, t, h, duration, g, omega_f)
+        x_new = _rescale_horizontal(x_new)
         bad = ~jnp.all(jnp.isfinite(x_new), axis=-1) | (x_new[..., 1] <= 0.0)
         bad |= jnp.abs(x_new[..., 0]) > escape
         if max_leg_length is not None:
@@ -586,13 +637,15 @@ def _simulate(
         traj = None
     x, t, fell, min_u, min_cz, max_cz, peak_f, max_leg, n = carry
     finished = (t >= duration * (1.0 - 1e-6)) & ~fell
-    never_pulled = min_u >= -tolerance.pull * g / z_f
-    balanced = finished & never_pulled & is_balanced(x, z_f, tolerance)
+    pulled = min_u < -tolerance.pull * g / z_f
+    balanced = finished & ~pulled & is_balanced(x, z_f, tolerance)
     return SimulationResult(
         balanced=balanced,
         final_state=x,
         finished=finished,
         fell=fell,
+        pulled=pulled,
+        undecided=~(balanced | fell | pulled),
         time=t,
         min_u=min_u,
         min_c_z=min_cz,

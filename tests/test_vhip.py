@@ -264,12 +264,178 @@ def test_bad_input_raises(call):
         call()
 
 
+_X1 = np.array([-0.3, 1.0, 0.9, 0.0])
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"max_leg_force": np.nan},
+        {"max_leg_force": -1.0},
+        {"max_leg_force": 0.0},
+        {"max_leg_force": np.array([2.0, 3.0])},
+        {"max_leg_length": 0.0},
+        {"max_leg_length": np.nan},
+        {"max_leg_length": -1.0},
+        {"dt": np.inf},
+        {"dt": np.nan},
+        {"dt": 0.0},
+        {"dt": 5.0},  # > duration
+        {"duration": np.inf},
+        {"duration": -1.0},
+        {"max_steps": 0},
+        {"decimation": 0},
+        {"tolerance": vhip.BalanceTolerance(c_x=np.nan)},
+    ],
+)
+def test_simulate_rejects_bad_options(options):
+    """Each of these used to run (0 % balanced, or a limit silently ignored)."""
+    with pytest.raises(ValueError):
+        vhip.simulate(_X1, Z_F, G, **options)
+
+
+def test_simulate_infinite_limits_mean_none():
+    a = vhip.simulate(_X1, Z_F, G, duration=1.0)
+    b = vhip.simulate(_X1, Z_F, G, duration=1.0, max_leg_force=np.inf, max_leg_length=np.inf)
+    np.testing.assert_array_equal(np.asarray(a.final_state), np.asarray(b.final_state))
+
+
+# ----------------------------------------------------------------------- broadcasting rule
+@st.composite
+def _batch_and_param_shape(draw):
+    """A batch shape and a parameter shape that fits it (broadcasts to it without adding or
+    enlarging an axis) or, with ``fits=False``, one that does not."""
+    batch = tuple(draw(st.lists(st.integers(1, 3), max_size=3)))
+    k = draw(st.integers(0, len(batch)))
+    shape = [1 if draw(st.booleans()) else d for d in batch[len(batch) - k :]]
+    fits = draw(st.booleans())
+    if not fits:
+        if shape and draw(st.booleans()):
+            i = draw(st.integers(0, len(shape) - 1))
+            shape[i] = batch[len(batch) - k + i] + 1
+        else:
+            shape = [draw(st.integers(1, 3))] + list(batch)
+    return batch, tuple(shape), fits
+
+
+def _np_oe_control(x, z_f, g):
+    """(4.20) in NumPy, away from its singularities."""
+    a = x[..., 2] / x[..., 0]
+    b = x[..., 3] - a * x[..., 1]
+    return -7 * a**2 + (3 * z_f * a**3 - g * a) / b - 10 * a**3 * b / g
+
+
+@settings(max_examples=25, deadline=None)
+@given(_batch_and_param_shape(), st.sampled_from(["z_f", "g"]), st.integers(0, 2))
+def test_parameters_broadcast_to_the_states_without_adding_an_axis(shapes, name, which):
+    batch, pshape, fits = shapes
+    rng = np.random.default_rng(len(batch) + 5 * len(pshape))
+    cx = rng.uniform(0.1, 0.4, batch) * rng.choice([-1, 1], batch)
+    x = np.stack([cx, rng.uniform(0.8, 1.2, batch), -2.0 * cx, rng.uniform(-0.2, 0.2, batch)], -1)
+    param = rng.uniform(0.7, 1.3, pshape) * (G if name == "g" else 1.0)
+    z_f, g = (Z_F, param) if name == "g" else (param, G)
+    fn = [
+        lambda x, z, g: vhip.clipped_control(x, z, g),
+        lambda x, z, g: vhip.in_region_of_attraction(x, z, g),
+        lambda x, z, g: vhip.orbital_energy_control(x, z, g),
+    ][which]
+    if not fits:
+        with pytest.raises(ValueError, match="without adding an axis"):
+            fn(x, z_f, g)
+        return
+    with _x64():
+        out = np.asarray(jax.jit(fn)(x, z_f, g))
+    assert out.shape == batch
+    zb, gb = np.broadcast_to(z_f, batch), np.broadcast_to(g, batch)
+    u = _np_oe_control(x, zb, gb)
+    if which == 0:
+        np.testing.assert_allclose(out, np.maximum(u, 0.0), rtol=1e-9, atol=1e-9)
+    elif which == 2:
+        np.testing.assert_allclose(out, u, rtol=1e-9, atol=1e-9)
+    else:
+        a = x[..., 2] / x[..., 0]
+        b = x[..., 3] - a * x[..., 1]
+        margin = 7 * gb + 20 * a * b + np.sqrt(9 * gb**2 + 120 * a**2 * gb * zb)
+        np.testing.assert_array_equal(out, (x[..., 0] * x[..., 2] < 0) & (margin <= 0))
+
+
+def test_per_world_column_against_states_raises():
+    """z_f shaped (n, 1) against states (n, 4) would broadcast to (n, n)."""
+    n = 3
+    x = np.tile(_X1, (n, 1))
+    col = np.full((n, 1), Z_F)
+    for call in (
+        lambda: vhip.clipped_control(x, col, G),
+        lambda: vhip.orbital_energy_control(x, col, G),
+        lambda: vhip.in_region_of_attraction(x, col, G, clipped=True),
+        lambda: vhip.in_region_of_attraction(x, Z_F, np.full((n, 1), G)),
+        lambda: vhip.height_trajectory(x, col, G),
+        lambda: vhip.dynamics(x, np.ones((n, 1)), G),
+        lambda: vhip.is_balanced(x, col),
+        lambda: vhip.simulate(x, col, G),
+    ):
+        with pytest.raises(ValueError, match="without adding an axis"):
+            call()
+    with pytest.raises(ValueError, match="batch shapes do not broadcast"):
+        vhip.orbital_energy(np.zeros(3), np.zeros(4), np.zeros(4), G)
+    assert vhip.clipped_control(x, col[:, 0], G).shape == (n,)
+
+
+# ------------------------------------------------------------------------- outcomes
+def _random_states(n, seed=0):
+    """The box of the outcome tests: g in [5, 15], z_f in [0.6, 1.4], |cd_x| < 3 m/s."""
+    rng = np.random.default_rng(seed)
+    g = rng.uniform(5.0, 15.0, n)
+    z_f = rng.uniform(0.6, 1.4, n)
+    c_x = rng.uniform(-0.5, 0.5, n)
+    cd_x = rng.uniform(-3.0, 3.0, n) * np.sqrt(g / z_f) * c_x
+    x = np.stack([c_x, rng.uniform(0.6, 1.4, n), cd_x, rng.uniform(-0.5, 0.5, n)], -1)
+    keep = np.abs(cd_x) < 3.0
+    return jnp.asarray(x[keep], jnp.float32), z_f[keep], g[keep]
+
+
+@pytest.mark.parametrize("controller", ["clipped", "orbital_energy"])
+def test_undecided_states_balance_with_a_longer_horizon(controller):
+    """At 3 s many states inside the region are still on their way down: ``undecided``, not
+    failures; at 20 s every one of them is balanced, and no state inside the region ever
+    falls or pulls (float32, per-world g and z_f)."""
+    x, z_f, g = _random_states(700)
+    roa = np.asarray(vhip.in_region_of_attraction(x, z_f, g, clipped=controller == "clipped"))
+    short = vhip.simulate(x, z_f, g, controller=controller, duration=3.0)
+    long = vhip.simulate(x, z_f, g, controller=controller, duration=20.0)
+    for r in (short, long):
+        fell, pulled = np.asarray(r.fell), np.asarray(r.pulled)
+        bal, und = np.asarray(r.balanced), np.asarray(r.undecided)
+        assert not (fell | pulled)[roa].any()
+        # exactly one of balanced / failed / undecided per world
+        np.testing.assert_array_equal(bal.astype(int) + (fell | pulled) + und, 1)
+        assert not bal[~roa].any()
+    und3 = np.asarray(short.undecided) & roa
+    assert und3.sum() > 0.1 * roa.sum()  # the 3 s horizon really is too short for these
+    assert np.asarray(long.balanced)[roa].all()
+
+
+def test_settled_state_stays_balanced_on_long_horizons():
+    """float32: (c_x, cd_x) decay below the smallest normal number after ~15-20 s at the
+    fixed point; the rollout must keep a = cd_x / c_x (and so the balance) through that."""
+    x0 = jnp.array([[0.235, 1.179, -2.230, -0.154], [-0.3, 1.0, 0.9, 0.0]], jnp.float32)
+    r = vhip.simulate(x0, Z_F, G, duration=40.0)
+    assert np.asarray(r.balanced).all()
+    assert not np.asarray(r.fell).any()
+
+
 def test_cli_writes_summary(tmp_path):
     import json
 
     from jaxloco.cli import main
 
-    assert main(["vhip-roa", "--samples", "0", "--out", str(tmp_path)]) == 2
+    def exit_code(argv):
+        try:
+            return main(argv)
+        except SystemExit as e:  # argparse's usage errors
+            return e.code
+
+    assert exit_code(["vhip-roa", "--samples", "0", "--out", str(tmp_path)]) == 2
     rc = main(
         ["vhip-roa", "--samples", "400", "--out", str(tmp_path), "--no-figures", "--no-progress"]
     )
