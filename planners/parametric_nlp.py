@@ -53,7 +53,6 @@ class ParametricSequenceNLP:
     """
 
     def __init__(self, problem):
-        self._ca = ca
         self.problem = problem
         sc = problem.scenario
         prm = sc.parameters
@@ -233,7 +232,6 @@ class ParametricSequenceNLP:
         """
         key = (objective, torque, tuple(sorted(opts.items())))
         if key not in self._solvers:
-            ca = self._ca
             f = ca.sumsqr(self.tau) if objective == "torque_residual" else 0
             gexpr = ca.vertcat(self.g_kin, self.tau) if torque else self.g_kin
             if objective == "torque_residual":
@@ -389,7 +387,6 @@ class BoundSequenceNLP(StagedSolve):
         """Row values ``g(x)`` of the current NLP (torque rows last when included)."""
         par = self.parent
         if par._g_fn is None:
-            ca = par._ca
             par._g_fn = ca.Function("g", [par.x, par.p_sym], [ca.vertcat(par.g_kin, par.tau)])
         g = np.asarray(par._g_fn(xs, self.p)).ravel()
         return g if self.torque else g[: len(self._lbg_kin)]

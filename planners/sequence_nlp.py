@@ -41,7 +41,6 @@ class SequenceNLP(StagedSolve):
         prm = sc.parameters
         n_p, n_c = self.seq.shape
         self._x, self._lbx, self._ubx, self._g, self._lbg, self._ubg = [], [], [], [], [], []
-        self._ca = ca
 
         def var(shape, lb, ub):
             lb = np.broadcast_to(np.asarray(lb, float), shape)
@@ -206,7 +205,6 @@ class SequenceNLP(StagedSolve):
         self._finish()
 
     def _finish(self) -> None:
-        ca = self._ca
         self.gexpr = ca.vertcat(
             *[ca.SX(gi) if isinstance(gi, float | int) else gi for gi in self._g]
         )
@@ -244,7 +242,6 @@ class SequenceNLP(StagedSolve):
     # -- helpers ---------------------------------------------------------------------
     def evaluate(self, arr, xs):
         """Numeric value of an object array of SX expressions / floats at ``xs``."""
-        ca = self._ca
         flat = [e for e in np.asarray(arr, dtype=object).ravel()]
         fn = ca.Function(
             "e",
@@ -269,7 +266,7 @@ class SequenceNLP(StagedSolve):
         x0 = np.clip(np.zeros(len(self._x)), self.lbx, self.ubx)
 
         def setv(sym, val):
-            if isinstance(sym, self._ca.SX) and sym.is_symbolic():
+            if isinstance(sym, ca.SX) and sym.is_symbolic():
                 x0[self._index[sym.name()]] = val
 
         r, new = guess_footholds(self.problem.scenario, self.seq, lateral, footholds)
@@ -292,7 +289,6 @@ class SequenceNLP(StagedSolve):
         return np.clip(x0, self.lbx, self.ubx)
 
     def _ipopt(self, objective: str | None, opts: dict, lbg, ubg):
-        ca = self._ca
         key = (objective, tuple(sorted(opts.items())))
         if key not in self._solvers:
             f = self.torque_residual() if objective == "torque_residual" else 0
