@@ -25,7 +25,7 @@ IPOPT_OPTIONS = {
 }
 # Least-squares torque residual (sum of squared Bernstein coefficients, (m/s)^2 m^2 per unit
 # mass) below which the full NLP is solved from the least-squares point. Feasible sequences
-# reach ~1e-12; infeasible ones stop at 1e0-1e2.
+# go on down to ~1e-12 if not stopped; infeasible ones stall at 1e0-1e2.
 TORQUE_RESIDUAL_MAX = 1e-6
 RESIDUAL_MAX_ITER = 300  # the feasible scenario-2 sequence needs ~170 iterations
 RESIDUAL_SEGMENT_ITER = 40  # iterations per segment of the segmented least-squares stage

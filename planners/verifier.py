@@ -78,7 +78,7 @@ class _Arrays:
             )
             for row in self.region:
                 for k in row:
-                    if k is not None and not (isinstance(k, int) and 0 <= k < len(self.regions)):
+                    if k is not None and not (type(k) is int and 0 <= k < len(self.regions)):
                         raise ValueError(f"contact region {k!r} is not a region index")
             ini = plan["initial"]
             self.c0 = np.asarray(ini["com"], float).reshape(3)
