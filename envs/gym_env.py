@@ -364,12 +364,17 @@ class GymVectorEnv(VectorEnv):
         obs, info = _to_host((state.obs, _info_tree(state)))
         return obs.astype(np.float32), self._with_masks(info)
 
-    def step(self, actions):
+    def step_on_device(self, actions):
+        """:meth:`step` without the copy to the host: ``(obs, reward, terminated, truncated,
+        info)`` as device arrays (``info`` without Gymnasium's ``_key`` masks)."""
         if self._carry is None:
             raise ValueError("call reset() before step()")
         a = _check_action(actions, self.action_space.shape)
         self._carry, out = self._step_fn(self._carry, a)
-        obs, reward, terminated, truncated, info = _to_host((*out, _info_tree(self._carry[1])))
+        return (*out, _info_tree(self._carry[1]))
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, info = _to_host(self.step_on_device(actions))
         return (
             obs.astype(np.float32),
             reward.astype(np.float64),

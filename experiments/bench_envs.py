@@ -2,7 +2,7 @@
 
 Usage::
 
-    .venv/bin/python experiments/bench_envs.py --out experiments/results/bench_envs.json [--quick]
+    python experiments/bench_envs.py [--quick]   # -> experiments/results/bench_envs/<device>.json
 
 Functional: ``jit(scan(vmap(env.step)))`` over ``n_steps`` steps with random actions, at
 batch sizes 1 ... 65536 (powers of 4; Atlas: a few sizes, see ``--atlas-batches``).
@@ -18,8 +18,6 @@ end.
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import time
 from pathlib import Path
 
@@ -28,6 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxloco import envs as jenvs
+from jaxloco import results_path, run_info
+from jaxloco.commands._common import write_json
 
 
 def _functional_rate(env, batch: int, n_steps: int, seed: int = 0) -> tuple[float, float]:
@@ -72,14 +72,16 @@ def _gym_vector_rate(name: str, batch: int, n_steps: int, overrides: dict) -> fl
 
 
 def _write(out: Path, doc: dict) -> None:
-    tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(doc, indent=2))
-    tmp.replace(out)
+    write_json(out, doc)
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--out", default="experiments/results/bench_envs.json")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="result JSON (default: experiments/results/bench_envs/<device>.json)",
+    )
     p.add_argument("--quick", action="store_true")
     p.add_argument("--envs", default=",".join(jenvs.ENV_NAMES))
     p.add_argument("--max-batch", type=int, default=None)
@@ -113,15 +115,11 @@ def main(argv=None) -> int:
         raise ValueError(f"unknown env(s) {unknown}; choose from {list(jenvs.ENV_NAMES)}")
     # Cheap reduced-model envs first, Atlas (minutes of MJX compilation on CPU) last.
     names.sort(key=lambda n: n == "AtlasBalance")
-    out = Path(args.out)
+    out = Path(args.out or results_path("bench_envs"))
     out.parent.mkdir(parents=True, exist_ok=True)
     doc = {
         "benchmark": "bench_envs",
-        "backend": jax.default_backend(),
-        "device": str(jax.devices()[0].device_kind),
-        "n_devices": jax.device_count(),
-        "host": platform.node(),
-        "jax": jax.__version__,
+        **run_info(),
         "quick": args.quick,
         "dtype": str(jnp.zeros(()).dtype),
         "budget_s": args.budget_s,

@@ -2,7 +2,7 @@
 
 Usage::
 
-    .venv/bin/python experiments/bench_gym_overhead.py --out results/bench_gym_overhead.json
+    python experiments/bench_gym_overhead.py  # -> results/bench_gym_overhead/<device>.json
 
 For each reduced-model env and batch, in microseconds per step (median over ``--steps``):
 
@@ -21,16 +21,15 @@ zero-copy view and ``GymVectorEnv`` keeps it; the batched transfer matters on a 
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-from jaxloco.envs.gym_env import GymVectorEnv, _info_tree
+from jaxloco.envs import GymVectorEnv
 
-from jaxloco._runinfo import run_info
+from jaxloco import results_path, run_info
+from jaxloco.commands._common import write_json
 
 
 def _split(name: str, batch: int, steps: int) -> dict:
@@ -39,13 +38,9 @@ def _split(name: str, batch: int, steps: int) -> dict:
     action = np.zeros(env.action_space.shape, np.float32)
     for _ in range(3):
         env.step(action)
-    carry, a = env._carry, jnp.asarray(action)
 
     def fresh():
-        nonlocal carry
-        carry, out = env._step_fn(carry, a)
-        tree = (out, _info_tree(carry[1]))
-        return jax.block_until_ready(tree)
+        return jax.block_until_ready(env.step_on_device(action))
 
     def timed(fn) -> float:
         times = []
@@ -82,7 +77,11 @@ def _split(name: str, batch: int, steps: int) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--out", default="results/bench_gym_overhead.json")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="result JSON (default: experiments/results/bench_gym_overhead/<device>.json)",
+    )
     p.add_argument("--envs", default="VHIPBalance,LIPStepRecovery")
     p.add_argument("--batches", type=int, nargs="+", default=[1, 256, 4096])
     p.add_argument("--steps", type=int, default=200, help="timed steps per row")
@@ -95,7 +94,7 @@ def main(argv=None) -> int:
         "steps": args.steps,
         "results": {},
     }
-    out = Path(args.out)
+    out = Path(args.out or results_path("bench_gym_overhead"))
     out.parent.mkdir(parents=True, exist_ok=True)
     for name in args.envs.split(","):
         rows = doc["results"][name] = []
@@ -108,7 +107,7 @@ def main(argv=None) -> int:
                 f"step {r['step_us']:8.1f} us",
                 flush=True,
             )
-            out.write_text(json.dumps(doc, indent=2))
+            write_json(out, doc)
     print(f"wrote {out}")
     return 0
 

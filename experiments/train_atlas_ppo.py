@@ -23,7 +23,6 @@ import argparse
 import dataclasses
 import functools
 import json
-import re
 import time
 from pathlib import Path
 
@@ -31,17 +30,8 @@ import jax
 import numpy as np
 from jaxloco.envs import AtlasBalance, brax_env, save_policy
 
-from jaxloco._runinfo import run_info
+from jaxloco import results_path, run_info
 from jaxloco.commands._common import write_json
-
-
-def device_label() -> str:
-    """``cpu``, or the accelerator's model (``h100``, ``h200``, ...): the result file's name."""
-    if jax.default_backend() == "cpu":
-        return "cpu"
-    kind = jax.devices()[0].device_kind.lower()
-    found = re.search(r"\b([a-z]\d{2,4})\b", kind)
-    return found.group(1) if found else re.sub(r"[^a-z0-9]+", "_", kind).strip("_")
 
 
 class _BudgetReached(Exception):
@@ -124,7 +114,7 @@ def main(argv=None) -> int:
         seed=args.seed,
     )
     hidden = (128, 128, 128) if gpu else (64, 64)
-    out = Path(args.out or f"experiments/results/train_atlas_ppo/{device_label()}.json")
+    out = Path(args.out or results_path("train_atlas_ppo"))
     out.parent.mkdir(parents=True, exist_ok=True)
     doc = {
         "experiment": "train_atlas_ppo",

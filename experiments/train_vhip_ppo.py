@@ -57,7 +57,6 @@ import dataclasses
 import functools
 import json
 import math
-import re
 import sys
 import time
 from pathlib import Path
@@ -75,8 +74,7 @@ from jaxloco.envs import (
     save_policy,
 )
 
-from jaxloco import vhip
-from jaxloco._runinfo import run_info
+from jaxloco import results_path, run_info, vhip
 from jaxloco.commands._common import write_json
 
 LOOSE_TOLERANCE = vhip.BalanceTolerance(c_x=0.05, c_z=0.05, cd_x=0.2, cd_z=0.2)
@@ -538,15 +536,6 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def device_label() -> str:
-    """``cpu``, or the accelerator's model (``h100``, ``h200``, ...): the result file's name."""
-    if jax.default_backend() == "cpu":
-        return "cpu"
-    kind = jax.devices()[0].device_kind.lower()
-    found = re.search(r"\b([a-z]\d{2,4})\b", kind)
-    return found.group(1) if found else re.sub(r"[^a-z0-9]+", "_", kind).strip("_")
-
-
 def _network_args(args) -> dict:
     hidden = [int(h) for h in args.hidden.split(",")]
     return {
@@ -739,7 +728,7 @@ def main(argv=None) -> int:
     env = VHIPBalance(**({"observation": "features"} | _parse_overrides(args.env)))
     task = TrainingTask(**_parse_overrides(args.task))
     task = dataclasses.replace(task, potential_discount=args.discounting)
-    out = Path(args.out or f"experiments/results/train_vhip_ppo/{device_label()}.json")
+    out = Path(args.out or results_path("train_vhip_ppo"))
     out.parent.mkdir(parents=True, exist_ok=True)
     policies_dir = out.with_name(out.stem + "_policies")
     # The saved policy acts on the env itself: only with the env's own action map.
