@@ -40,7 +40,18 @@ def configure(
     seed: int | None = None,
     verbose: bool = False,
 ) -> dict:
-    """Apply a SCIP settings profile (thesis 5.6 or a faster one); return what was set."""
+    """Apply a SCIP settings profile (thesis 5.6, or an alternative) to ``model``.
+
+    Args:
+        model: a ``pyscipopt.Model``.
+        profile: a key of :data:`PROFILES`.
+        time_limit: ``limits/time`` in CPU s (SCIP's CPU clock), or ``None``.
+        seed: SCIP's permutation seed (constraints and variables permuted), or ``None``.
+        verbose: keep SCIP's log.
+
+    Returns:
+        The settings applied, by SCIP parameter name (for the plan's solver record).
+    """
     if profile not in PROFILES:
         raise ValueError(f"unknown SCIP profile {profile!r}; choose from {sorted(PROFILES)}")
     prof = PROFILES[profile]
@@ -90,7 +101,10 @@ def _statistics_text(model) -> str:
 
 
 def first_solution_heuristic(model) -> str | None:
-    """Name of the heuristic that found SCIP's first solution ("First Solution ... found by")."""
+    """Name of the heuristic that found SCIP's first solution, from SCIP's statistics.
+
+    Read from the "First Solution ... found by <heur>" line; ``None`` if there is none.
+    """
     text = _statistics_text(model)
     match = re.search(r"First Solution\s*:.*found by <([^>]+)>", text)
     if match:
