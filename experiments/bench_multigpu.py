@@ -62,11 +62,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from jaxloco import rollout, sweeps
 
-from jaxloco import _sweep_models as models  # noqa: E402
-from jaxloco import rollout, sweeps  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 KS = (1, 2, 4, 8)
 DURATION = 3.0
@@ -97,16 +95,16 @@ def _sizes(gpu: bool, quick: bool) -> dict:
 def _sweep_k(backend: str, n: int, devices, duration: float) -> tuple[dict, dict]:
     """One sweep of ``n`` worlds over ``devices``: (row, check data)."""
     box = sweeps.parse_box(None, sweeps.VHIP_STATE, sweeps.DEFAULT_VHIP_BOX, {"z_f": 1.0})
-    dt = models.JAX_DT if backend == "jax" else models.MJX_TIMESTEP
-    sub = None if backend == "jax" else models.MJX_SUBSTEPS
+    dt = sweeps.JAX_DT if backend == "jax" else sweeps.MJX_TIMESTEP
+    sub = None if backend == "jax" else sweeps.MJX_SUBSTEPS
     fn = sweeps.vhip_chunk_fn(backend, dt, sub, duration, box.free, sweeps.DEFAULT_MARGIN)
-    params = models.as_params()
+    params = sweeps.vhip_params()
     mesh = rollout.local_mesh(devices)
     t0 = time.perf_counter()
     prog = rollout.compile_chunked(fn, params, 4, max_chunk_size=n, mesh=mesh)
     compile_s = time.perf_counter() - t0
     sampler = sweeps.make_sampler("uniform", box, n, seed=SEED)
-    counts = dict.fromkeys(sweeps.agreement_counts([], [], []), 0)
+    counts = sweeps.agreement_counts([], [], [])
     steps_sum = [0]
     head: dict = {}
 
@@ -138,7 +136,7 @@ def _sweep_k(backend: str, n: int, devices, duration: float) -> tuple[dict, dict
         "chunk_size": stats.chunk_size,
         "chunks": stats.n_chunks,
         "program_bytes_per_device": prog.bytes_per_chunk,
-        "agreement": sweeps._agreement_summary(counts)["agreement"],
+        "agreement": sweeps.agreement_summary(counts)["agreement"],
         "balanced_fraction": counts["simulated_positive"] / n,
     }
     check = {

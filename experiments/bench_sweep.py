@@ -30,7 +30,6 @@ from pathlib import Path
 
 import jax
 
-from jaxloco import _sweep_models as models
 from jaxloco import rollout, sweeps
 
 DURATION = 3.0
@@ -59,11 +58,11 @@ def _batches(backend: str, quick: bool) -> tuple[list[int], list[int], int]:
 def _throughput(backend: str, n: int, duration: float, repeats: int) -> dict:
     """Rollouts/s of ``n`` worlds through compile_chunked + run_chunked (outcomes to host)."""
     box = sweeps.parse_box(None, sweeps.VHIP_STATE, sweeps.DEFAULT_VHIP_BOX, {"z_f": 1.0})
-    dt = models.JAX_DT if backend == "jax" else models.MJX_TIMESTEP
+    dt = sweeps.JAX_DT if backend == "jax" else sweeps.MJX_TIMESTEP
     fn = sweeps.vhip_chunk_fn(
         backend, dt, None if backend == "jax" else 1, duration, box.free, 0.01
     )
-    params = models.as_params()
+    params = sweeps.vhip_params()
     mesh = rollout.local_mesh()
     t0 = time.perf_counter()
     # chunk size measured from device memory, equal chunks of the n worlds
@@ -138,7 +137,6 @@ def _end_to_end(n: int, tmp: Path) -> dict:
 def agreement_table(out: Path, n_jax: int, n_mjx: int, n_lip_mjx: int) -> dict:
     """Off-boundary agreement of every sweep kind (VHIP both controllers, LIP N = 0..3) on
     both back ends, from complete sweeps (``jaxloco sweep`` with default boxes)."""
-    from jaxloco._sweep_lip import sweep_lip
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -151,7 +149,7 @@ def agreement_table(out: Path, n_jax: int, n_mjx: int, n_lip_mjx: int) -> dict:
                 rows.append({"model": "vhip", "controller": controller, **_brief(s)})
         for backend, n in (("jax", n_jax), ("mjx", n_lip_mjx)):
             for steps in range(4):
-                s = sweep_lip(tmp / f"l_{backend}_{steps}", steps=steps, backend=backend,
+                s = sweeps.sweep_lip(tmp / f"l_{backend}_{steps}", steps=steps, backend=backend,
                               samples=n, sampler="sobol", progress=False, plot=False)  # fmt: skip
                 rows.append({"model": "lip", "steps": steps, **_brief(s)})
     doc = {"device": rollout.device_description(), "rows": rows}
@@ -284,8 +282,8 @@ def main(argv=None) -> int:
         "quick": args.quick,
         "controller": "clipped (4.22)",
         "horizon_s": DURATION,
-        "jax_dt_fictitious_s": models.JAX_DT,
-        "mjx_timestep_s": models.MJX_TIMESTEP,
+        "jax_dt_fictitious_s": sweeps.JAX_DT,
+        "mjx_timestep_s": sweeps.MJX_TIMESTEP,
         "mjx_horizon_s": args.mjx_duration,
         "rows": rows,
         "end_to_end": e2e,

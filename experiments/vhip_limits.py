@@ -33,8 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloco import _sweep_models as models
-from jaxloco import rollout, vhip
+from jaxloco import rollout, sweeps, vhip
 
 Z_F, G = 1.0, vhip.G
 FORCES = [np.inf, 10.0, 5.0, 3.0, 2.0, 1.5, 1.25]  # max leg force [m g]
@@ -44,15 +43,15 @@ CD_X = (0.0, 3.0)
 
 
 def _chunk_fn(duration: float):
-    plant = models.vhip_jax_plant()
+    plant = sweeps.vhip_jax_plant()
     run = rollout.batched(
-        plant, models.vhip_switch_controller, models.vhip_monitor(), duration, param_axes=0
+        plant, sweeps.vhip_switch_controller, sweeps.vhip_monitor(), duration, param_axes=0
     )
 
     def fn(clipped, x):
         # x: (B, 6) = state (4) + per-world (max_leg_force, max_leg_length); every
         # parameter is per world (param_axes=0)
-        p = models.VhipParams(
+        p = sweeps.VhipParams(
             z_f=jnp.full(x.shape[:1], Z_F, x.dtype),
             g=jnp.full(x.shape[:1], G, x.dtype),
             max_leg_force=x[:, 4],

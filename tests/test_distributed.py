@@ -1,4 +1,4 @@
-"""Multi-process sweeps (issue 9, beyond one host) on CPU: two local processes.
+"""Multi-process sweeps (beyond one host) on CPU: two local processes.
 
 The test launches ``jaxloco sweep vhip ... --coordinator 127.0.0.1:<port> --num-processes 2
 --process-id i`` as two subprocesses (``jax.distributed.initialize``, gloo CPU collectives,
@@ -23,8 +23,8 @@ import sys
 import numpy as np
 import pytest
 
-from jaxloco import _sweep_io as io
 from jaxloco import sweeps
+from jaxloco.sweeps import store as io
 
 FLOAT_RTOL = 1e-6
 FLOAT_ATOL = 1e-7

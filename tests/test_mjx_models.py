@@ -12,9 +12,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxloco import _sweep_models as models
 from jaxloco import lip, rollout, sweeps, vhip
-from jaxloco._sweep_lip import lip_controller, lip_duration, lip_mjx_plant, lip_monitor, lip_params
+from jaxloco import sweeps as models
+from jaxloco.sweeps import lip_controller, lip_duration, lip_mjx_plant, lip_monitor, lip_params
 
 C_ANALYTIC_ATOL = 1e-9  # MuJoCo C RK4 (1 ms) vs the exact solution under constant u
 MJX_C_STEP_ATOL = 2e-5  # one MJX float32 step vs one MuJoCo C float64 step from the same state
@@ -92,7 +92,7 @@ G_WORLD[3:5] = [12.0, 7.5]
 
 
 def _near(x, g, clipped):
-    steps = jnp.asarray(sweeps._perturbations(_BOX.free)) * 0.01 * jnp.array([1, 1, 3.13, 3.13])
+    steps = jnp.asarray(sweeps.perturbations(_BOX.free)) * 0.01 * jnp.array([1, 1, 3.13, 3.13])
     return np.asarray(
         sweeps.near_boundary(
             lambda y: vhip.in_region_of_attraction(y, 1.0, g, clipped), jnp.asarray(x), steps
@@ -107,7 +107,7 @@ def mjx_rollouts():
     plant = models.vhip_mjx_plant()
     out = {}
     for controller in ("clipped", "orbital_energy"):
-        params = models.as_params(g=jnp.asarray(G_WORLD), clipped=controller == "clipped")
+        params = models.vhip_params(g=jnp.asarray(G_WORLD), clipped=controller == "clipped")
         out[controller] = rollout.rollout(
             plant,
             models.vhip_switch_controller,

@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxloco import _sweep_models as models
 from jaxloco import rollout, vhip
+from jaxloco import sweeps as models
 from jaxloco.protocol import Controller, stateless
 from jaxloco.rollout import engine
 
@@ -282,7 +282,7 @@ def jax_vhip():
     ).astype(np.float32)  # fmt: skip
     out = {}
     for controller in ("clipped", "orbital_energy"):
-        params = models.as_params(clipped=controller == "clipped")
+        params = models.vhip_params(clipped=controller == "clipped")
         out[controller] = rollout.rollout(
             models.vhip_jax_plant(), models.vhip_switch_controller, models.vhip_monitor(),
             params, jnp.asarray(x0), 3.0,
@@ -308,7 +308,7 @@ def test_jax_backend_reproduces_vhip_simulate(controller, jax_vhip):
 
 def test_jax_backend_time_to_converge_is_when_it_enters_the_tolerance_box():
     x0 = jnp.array([[-0.3, 1.0, 1.0, 0.0]], jnp.float32)
-    p = models.as_params()
+    p = models.vhip_params()
     plant, mon = models.vhip_jax_plant(), models.vhip_monitor()
     r = rollout.rollout(plant, models.vhip_switch_controller, mon, p, x0, 3.0, trajectory=True)
     t, x = (np.asarray(a)[0] for a in (r.trajectory.t, r.trajectory.obs))

@@ -1,4 +1,4 @@
-"""Multi-device code paths (issue 9) on CPU: 8 forced host devices in a subprocess.
+"""Multi-device code paths on CPU: 8 forced host devices in a subprocess.
 
 ``XLA_FLAGS=--xla_force_host_platform_device_count=8`` must be set before jax is imported,
 hence the subprocess. The same sweep (same seeds, same chunk layout) runs sharded over 8
@@ -27,8 +27,8 @@ _SCRIPT = (
         """
     import json, sys
     import jax, numpy as np
-    from jaxloco import rollout, sweeps, _sweep_io as io
-    from jaxloco._sweep_lip import sweep_lip
+    from jaxloco import rollout, sweeps
+    from jaxloco.sweeps import store as io, sweep_lip
 
     out = sys.argv[1]
     devs = jax.devices()
@@ -46,8 +46,7 @@ _SCRIPT = (
                       for k, s in runs.items()}
     # the compiled chunk program really is partitioned over all devices
     fn = sweeps.vhip_chunk_fn("jax", 0.01, None, 3.0, (True, False, True, False), 0.01)
-    from jaxloco import _sweep_models as models
-    prog = rollout.compile_chunked(fn, models.as_params(), 4, chunk_size=1000)
+    prog = rollout.compile_chunked(fn, sweeps.vhip_params(), 4, chunk_size=1000)
     res["program_devices"] = len(prog.compiled.output_shardings["balanced"].device_set)
     res["program_chunk"] = prog.chunk_size
     cmp = {}

@@ -1,14 +1,16 @@
-"""Plots of sweep results: the sampled slice with the analytic boundary (private)."""
+"""Plots of sweep results: the sampled slice with the closed-form boundary."""
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
+from matplotlib.figure import Figure
 
 from jaxloco import vhip
 
 
 def _plot_axes(box) -> tuple[int, int]:
+    """The two free coordinates to plot (``c_x``, ``cd_x`` first for a VHIP box)."""
     free = [i for i, f in enumerate(box.free) if f]
     pref = [i for i in (0, 2) if i in free] if len(box.names) == 4 else free
     axes = (pref + [i for i in free if i not in pref] + [0, 1])[:2]
@@ -17,14 +19,9 @@ def _plot_axes(box) -> tuple[int, int]:
     return axes[0], axes[1]
 
 
-def scatter(path, sub, box, classify, title: str, boundary_label: str):
+def scatter(path, sub, box, classify, title: str, boundary_label: str) -> str:
     """Scatter of (a subsample of) a sweep on two free coordinates, colored by the simulated
     outcome, off-boundary mismatches marked, and the closed-form boundary ``classify``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     i, j = _plot_axes(box)
     names = box.names
     xs, ys = sub[names[i]], sub[names[j]]
@@ -36,7 +33,8 @@ def scatter(path, sub, box, classify, title: str, boundary_label: str):
         if f and k not in (i, j):
             w = box.high[k] - box.low[k]
             band &= np.abs(sub[names[k]] - mid[k]) <= 0.05 * w
-    fig, ax = plt.subplots(figsize=(6.4, 4.8), dpi=120)
+    fig = Figure(figsize=(6.4, 4.8), dpi=120)  # no pyplot: works under any backend
+    ax = fig.subplots()
     m = band
     ax.scatter(xs[m & bal], ys[m & bal], s=2, c="tab:green", label="simulated: balanced", lw=0)
     ax.scatter(xs[m & ~bal], ys[m & ~bal], s=2, c="tab:red", label="simulated: not", lw=0)
@@ -58,11 +56,10 @@ def scatter(path, sub, box, classify, title: str, boundary_label: str):
     ax.legend(loc="upper right", fontsize=7, markerscale=3)
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)
     return path.name
 
 
-def plot_vhip(path, sub, box, z_f, g, controller, backend):
+def plot_vhip(path, sub, box, z_f, g, controller, backend) -> str:
     """:func:`scatter` of a VHIP sweep with the boundary of (4.5)&(4.7) or (4.25)."""
     clipped = controller == "clipped"
 
@@ -83,3 +80,6 @@ def plot_vhip(path, sub, box, z_f, g, controller, backend):
         f"VHIP {controller} controller, {backend} back end; slice {fixed or 'none'}",
         f"closed form {eq}",
     )
+
+
+__all__ = ["plot_vhip", "scatter"]

@@ -1,8 +1,8 @@
-"""VHIP plants (pure JAX and MJX), controllers and the outcome monitor used by the sweeps.
+"""VHIP plants (pure JAX and MJX), laws and the outcome monitor of the sweeps (thesis ch. 4).
 
-Private helpers of :mod:`jaxloco.sweeps`; the factories are cached so that the plants,
-controllers and monitors they return are the same objects on every call (static arguments of
-the jitted engine: no recompilation between sweeps).
+Built on :mod:`jaxloco.rollout` (docs/protocol.md). The factories are cached on their
+arguments, so the plants, controllers and monitors they return are the same objects on every
+call (static arguments of the jitted engine: no recompilation between sweeps).
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ import jax.numpy as jnp
 
 from jaxloco import vhip
 from jaxloco._paths import MODELS_DIR
-from jaxloco.rollout import Monitor, Plant, mjx_plant
+from jaxloco.rollout.engine import Monitor, Plant
+from jaxloco.rollout.mjx import mjx_plant
 
 VHIP_XML = MODELS_DIR / "vhip.xml"
 LIP_XML = MODELS_DIR / "lip.xml"
@@ -54,9 +55,9 @@ class VhipParams(NamedTuple):
     clipped: jax.Array | bool = True
 
 
-def as_params(
+def vhip_params(
     z_f=1.0, g=vhip.G, max_leg_force=None, max_leg_length=None, clipped=True, dtype=jnp.float32
-):
+) -> VhipParams:
     """A :class:`VhipParams` of arrays (``None`` limits become ``inf``)."""
     inf = float("inf")
     return VhipParams(
@@ -139,6 +140,7 @@ def vhip_jax_plant(dt: float = JAX_DT) -> Plant:
 
 
 def _load(path, timestep, integrator):
+    # mujoco is imported when a MuJoCo model is loaded (the pure-JAX sweeps do not need it).
     import mujoco
 
     m = mujoco.MjModel.from_xml_path(str(path))
@@ -157,7 +159,8 @@ def load_mj_model(name: str, timestep: float | None = None, integrator: str | No
     return _load(paths[name], timestep, integrator)
 
 
-def _gravity_model(params, mx):
+def gravity_model(params, mx):
+    """``mx`` with gravity ``(0, 0, -params.g)`` (per world through ``opt.gravity``)."""
     zero = jnp.zeros_like(params.g)
     return mx.replace(opt=mx.opt.replace(gravity=jnp.stack([zero, zero, -params.g])))
 
@@ -189,7 +192,7 @@ def vhip_mjx_plant(
         apply_action=apply_action,
         observe=observe,
         reset=reset,
-        model_for=_gravity_model,
+        model_for=gravity_model,
     )
 
 
@@ -229,10 +232,12 @@ def vhip_monitor(tolerance: vhip.BalanceTolerance = vhip.DEFAULT_TOLERANCE) -> M
 
     Balanced: the horizon was reached without falling (``c_z <= 0``, ``|c_x| > 100 z_f``, a
     non-finite state, or ``|c| > max_leg_length``), without pulling (``min u >= -pull g /
-    z_f``), and :func:`vhip.is_balanced` holds at the end. Outcomes per world: ``balanced``,
-    ``time_to_converge`` (last time outside the tolerance box; ``inf`` when not balanced),
-    ``peak_leg_force`` (max ``u |c| / g``, units of ``m g``), ``min_c_z``, ``max_c_z``,
-    ``min_u``, ``max_leg_length``, ``fell``, ``finished``, ``steps``.
+    z_f``), and :func:`vhip.is_balanced` holds at the end. Undecided: it neither fell nor
+    pulled but had not settled by the horizon (or the step budget); a longer horizon decides
+    it. Outcomes per world: ``balanced``, ``undecided``, ``time_to_converge`` (last time
+    outside the tolerance box; ``inf`` when not balanced), ``peak_leg_force`` (max ``u |c| /
+    g``, units of ``m g``), ``min_c_z``, ``max_c_z``, ``min_u``, ``max_leg_length``, ``fell``,
+    ``finished``, ``steps``.
     """
 
     def init(params, x):
@@ -283,6 +288,7 @@ def vhip_monitor(tolerance: vhip.BalanceTolerance = vhip.DEFAULT_TOLERANCE) -> M
         inf = jnp.asarray(jnp.inf, x.dtype)
         return {
             "balanced": balanced,
+            "undecided": ~m.fell & never_pulled & ~balanced,
             "time_to_converge": jnp.where(balanced, jnp.maximum(m.t_outside, 0.0), inf),
             "peak_leg_force": m.peak_leg_force,
             "min_c_z": m.min_c_z,

@@ -1,4 +1,4 @@
-"""LIP N-step capturability sweeps: MJX stepping plant, greedy stepping controller (private).
+"""LIP N-step capturability sweeps: MJX stepping plant, greedy stepping law (thesis 2.5).
 
 The sagittal LIP of ``models/lip.xml`` (foot point at the origin at t = 0) is compared with
 the closed form of :func:`jaxloco.lip.is_n_step_capturable` (``|xi - foot| <= d_N``, Koolen et
@@ -18,9 +18,18 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxloco import _sweep_models as models
-from jaxloco import lip, rollout
-from jaxloco.rollout import Monitor, Plant
+from jaxloco import lip
+from jaxloco.rollout.engine import Monitor, Plant, batched
+from jaxloco.sweeps import plants
+from jaxloco.sweeps.boundary import near_boundary, perturbations
+from jaxloco.sweeps.plot import scatter
+from jaxloco.sweeps.runner import run_sweep
+from jaxloco.sweeps.sampling import check_samples, make_sampler, parse_box
+
+LIP_STATE = ("c_x", "cd_x")
+BACKENDS = ("jax", "mjx")
+MAX_DT = 0.05  # largest MJX timestep accepted [s] (the LIP time scale 1 / omega is ~0.3 s)
+DEFAULT_LIP_BOX = "c_x=-0.5:0.5,cd_x=-2:2"
 
 # Height servo of the leg force (on top of u = g / c_z, which alone keeps cdd_z = 0).
 _KP, _KD = 25.0, 10.0
@@ -78,15 +87,16 @@ def lip_controller(params: LipParams, obs):
 
 
 @functools.cache
-def lip_mjx_plant(timestep: float = models.LIP_MJX_TIMESTEP, substeps: int = 1) -> Plant:
+def lip_mjx_plant(timestep: float = plants.LIP_MJX_TIMESTEP, substeps: int = 1) -> Plant:
     """MJX plant of ``models/lip.xml`` with the stance foot, stance time and step count.
 
     State ``(data, k, foot, t_stance, n_taken)``; the action of :func:`lip_controller` moves
     the foot (instantaneous step) and writes ``mocap_pos`` (CoP) and ``ctrl`` (u).
     """
+    # mujoco.mjx is an optional heavy import: loaded when an MJX plant is built.
     from mujoco import mjx
 
-    mj = models.load_mj_model("lip", timestep, "rk4")
+    mj = plants.load_mj_model("lip", timestep, "rk4")
     m = mjx.put_model(mj)
     d0 = mjx.make_data(mj)
     period = float(timestep) * int(substeps)
@@ -117,7 +127,7 @@ def lip_mjx_plant(timestep: float = models.LIP_MJX_TIMESTEP, substeps: int = 1) 
             ctrl=a[:1].astype(d.ctrl.dtype),
             mocap_pos=jnp.stack([a[1], zero, zero])[None].astype(d.mocap_pos.dtype),
         )
-        mw = models._gravity_model(params, m)
+        mw = plants.gravity_model(params, m)
         for _ in range(substeps):
             d = mjx.step(mw, d)
         return d, k + 1, foot, t_stance + period, n
@@ -140,8 +150,8 @@ def lip_monitor() -> Monitor:
     def init(params, obs):
         return jnp.zeros((), bool)
 
-    def update(params, fell, obs, action, info, t, active):
-        del action, info
+    def update(params, fell, obs, command, info, t, active):
+        del command, info
         bad = ~jnp.all(jnp.isfinite(obs)) | (jnp.abs(obs[0] - obs[4]) > 10.0 * params.z0)
         bad |= obs[1] <= 0.0
         return fell | (active & bad), ~bad
@@ -173,7 +183,85 @@ def lip_duration(n_steps: int, dt_step: float, settle: float) -> float:
     return n_steps * dt_step + settle
 
 
-@functools.cache
+class LipChunk(NamedTuple):
+    """The chunk program of a LIP sweep: ``(LipParams, x0 (C, 2) = (c_x, cd_x)) -> dict`` with
+    ``balanced``, ``closed_form``, ``near_boundary`` and back-end outcomes (a value object,
+    like :class:`jaxloco.sweeps.VhipChunk`).
+
+    Attributes:
+      backend: ``"jax"`` (:func:`jaxloco.lip.simulate_stepping`) or ``"mjx"``.
+      n_steps: N; dt, substeps: MJX integration; duration: MJX horizon [s].
+      free: which sampled coordinates vary; margin: near-boundary margin (natural units).
+    """
+
+    backend: str
+    n_steps: int
+    dt: float | None
+    substeps: int | None
+    duration: float
+    free: tuple[bool, ...]
+    margin: float
+
+    @property
+    def steps_per_rollout(self) -> int:
+        """Integration steps per rollout (for steps/s)."""
+        if self.backend == "jax":
+            return self.n_steps * _JAX_SUBSTEPS
+        return self._plant().n_steps(self.duration) * (self.substeps or 1)
+
+    def _plant(self) -> Plant:
+        return lip_mjx_plant(plants.LIP_MJX_TIMESTEP if self.dt is None else float(self.dt),
+                             self.substeps or 1)  # fmt: skip
+
+    def _simulate(self, params, x0):
+        if self.backend == "mjx":
+            run = batched(self._plant(), lip_controller, lip_monitor(), self.duration)
+            return dict(run(params, x0).outcomes)
+        zero = jnp.zeros_like(x0[:, :1])
+        r = lip.simulate_stepping(
+            jnp.concatenate([x0[:, :1], zero], -1),
+            jnp.concatenate([x0[:, 1:], zero], -1),
+            jnp.zeros_like(x0),
+            self.n_steps,
+            params.r_foot,
+            params.l_max,
+            params.dt_step,
+            _omega(params),
+            n_substeps=_JAX_SUBSTEPS,
+            tol=params.tol,
+        )
+        return {
+            "balanced": r.captured,
+            "steps_taken": r.n_steps_taken,
+            "icp_offset": jnp.linalg.norm(r.xi - r.foot, axis=-1),
+        }
+
+    def __call__(self, params, x0):
+        out = self._simulate(params, x0)
+        w = _omega(params)
+        n = float(self.n_steps)
+
+        def classify(x):
+            zero = jnp.zeros_like(x[:, :1])
+            return lip.is_n_step_capturable(
+                jnp.concatenate([x[:, :1], zero], -1),
+                jnp.concatenate([x[:, 1:], zero], -1),
+                jnp.zeros((x.shape[0], 2), x.dtype),
+                n,
+                params.r_foot,
+                params.l_max,
+                params.dt_step,
+                w,
+            )
+
+        dirs = jnp.asarray(perturbations(self.free))
+        scale = self.margin * jnp.stack([params.z0, jnp.sqrt(params.g * params.z0)])
+        out["closed_form"] = classify(x0)
+        out["near_boundary"] = near_boundary(classify, x0, dirs * scale)
+        out["x0"] = x0
+        return out
+
+
 def lip_chunk_fn(
     backend: str,
     n_steps: int,
@@ -182,72 +270,12 @@ def lip_chunk_fn(
     duration: float,
     free: tuple[bool, ...],
     margin: float,
-):
-    """``(LipParams, x0 (C, 2) = (c_x, cd_x)) -> dict`` with ``balanced``, ``closed_form``,
-    ``near_boundary`` and back-end outcomes (cached, like :func:`sweeps.vhip_chunk_fn`)."""
-    from jaxloco.sweeps import _perturbations, near_boundary
-
-    dirs = jnp.asarray(_perturbations(free))
-    n_sub = _JAX_SUBSTEPS
-    if backend == "jax":
-
-        def simulate(params, x0):
-            zero = jnp.zeros_like(x0[:, :1])
-            r = lip.simulate_stepping(
-                jnp.concatenate([x0[:, :1], zero], -1),
-                jnp.concatenate([x0[:, 1:], zero], -1),
-                jnp.zeros_like(x0),
-                n_steps,
-                params.r_foot,
-                params.l_max,
-                params.dt_step,
-                _omega(params),
-                n_substeps=n_sub,
-                tol=params.tol,
-            )
-            return {
-                "balanced": r.captured,
-                "steps_taken": r.n_steps_taken,
-                "icp_offset": jnp.linalg.norm(r.xi - r.foot, axis=-1),
-            }
-
-        steps_per_rollout = n_steps * n_sub
-    elif backend == "mjx":
-        plant = lip_mjx_plant(models.LIP_MJX_TIMESTEP if dt is None else float(dt), substeps or 1)
-        run = rollout.batched(plant, lip_controller, lip_monitor(), duration)
-
-        def simulate(params, x0):
-            return dict(run(params, x0).outcomes)
-
-        steps_per_rollout = plant.n_steps(duration) * (substeps or 1)
-    else:
+) -> LipChunk:
+    """The :class:`LipChunk` of a sweep."""
+    if backend not in BACKENDS:
         raise ValueError(f"backend must be 'jax' or 'mjx'; got {backend!r}")
-
-    def fn(params, x0):
-        out = simulate(params, x0)
-        w = _omega(params)
-
-        def classify(x):
-            zero = jnp.zeros_like(x[:, :1])
-            return lip.is_n_step_capturable(
-                jnp.concatenate([x[:, :1], zero], -1),
-                jnp.concatenate([x[:, 1:], zero], -1),
-                jnp.zeros((x.shape[0], 2), x.dtype),
-                float(n_steps),
-                params.r_foot,
-                params.l_max,
-                params.dt_step,
-                w,
-            )
-
-        scale = margin * jnp.stack([params.z0, jnp.sqrt(params.g * params.z0)])
-        out["closed_form"] = classify(x0)
-        out["near_boundary"] = near_boundary(classify, x0, dirs * scale)
-        out["x0"] = x0
-        return out
-
-    fn.steps_per_rollout = steps_per_rollout
-    return fn
+    return LipChunk(backend, int(n_steps), dt, substeps, float(duration), tuple(free),
+                    float(margin))  # fmt: skip
 
 
 def sweep_lip(
@@ -261,10 +289,10 @@ def sweep_lip(
     seed: int = 0,
     z0: float = 1.0,
     g: float = 9.81,
-    r_foot: float = models.LIP_R_FOOT,
-    l_max: float = models.LIP_L_MAX,
-    dt_step: float = models.LIP_DT_STEP,
-    settle: float = models.LIP_SETTLE,
+    r_foot: float = plants.LIP_R_FOOT,
+    l_max: float = plants.LIP_L_MAX,
+    dt_step: float = plants.LIP_DT_STEP,
+    settle: float = plants.LIP_SETTLE,
     dt: float | None = None,
     substeps: int | None = None,
     margin: float = 0.01,
@@ -276,7 +304,7 @@ def sweep_lip(
 ) -> dict:
     """Run (or resume) a LIP N-step capturability sweep into folder ``out``.
 
-    Samples ``(c_x, cd_x)`` in ``box`` (default :data:`sweeps.DEFAULT_LIP_BOX`, foot at the
+    Samples ``(c_x, cd_x)`` in ``box`` (default :data:`DEFAULT_LIP_BOX`, foot at the
     origin, ``c_z = z0``, ``cd_z = 0``), simulates greedy stepping with at most ``steps``
     steps and compares "captured" with :func:`jaxloco.lip.is_n_step_capturable`.
 
@@ -295,29 +323,27 @@ def sweep_lip(
     Returns:
       the summary dict (also ``out/summary.json``).
     """
-    from jaxloco import sweeps
-
-    if backend not in sweeps.BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; choose from {', '.join(sweeps.BACKENDS)}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose from {', '.join(BACKENDS)}")
     if int(steps) != steps or steps < 0:
         raise ValueError(f"--steps must be an integer >= 0; got {steps!r}")
-    sweeps._check_samples(samples)
+    check_samples(samples)
     for name, v in (("z0", z0), ("g", g), ("dt_step", dt_step), ("settle", settle)):
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be finite and > 0; got {v}")
     for name, v in (("r_foot", r_foot), ("l_max", l_max), ("margin", margin)):
         if not (math.isfinite(v) and v >= 0):
             raise ValueError(f"{name} must be finite and >= 0; got {v}")
-    if dt is not None and not dt > 0:
-        raise ValueError(f"dt must be > 0; got {dt}")
-    b = sweeps.parse_box(box, sweeps.LIP_STATE, sweeps.DEFAULT_LIP_BOX, {"z0": z0})
-    s = sweeps.make_sampler(sampler, b, samples, seed)
+    if dt is not None and not (math.isfinite(dt) and 0 < dt <= MAX_DT):
+        raise ValueError(f"dt must be in (0, {MAX_DT}]; got {dt}")
+    b = parse_box(box, LIP_STATE, DEFAULT_LIP_BOX, {"z0": z0})
+    s = make_sampler(sampler, b, samples, seed)
     steps = int(steps)
     duration = lip_duration(steps, dt_step, settle)
     sub_eff = None if backend == "jax" else (substeps or 1)
     if backend == "jax" and (dt is not None or substeps is not None):
         raise ValueError("--dt/--substeps apply to the mjx backend of the LIP sweep only")
-    dt_eff = None if backend == "jax" else float(dt or models.LIP_MJX_TIMESTEP)
+    dt_eff = None if backend == "jax" else float(dt or plants.LIP_MJX_TIMESTEP)
     fn = lip_chunk_fn(backend, steps, dt_eff, sub_eff, float(duration), b.free, float(margin))
     params = lip_params(z0, g, r_foot, l_max, dt_step, float(steps))
     config = {
@@ -356,8 +382,6 @@ def sweep_lip(
                 math.sqrt(g / z0),
             )
 
-        from jaxloco._sweep_plot import scatter
-
         return scatter(
             path,
             sub,
@@ -368,16 +392,31 @@ def sweep_lip(
             "closed form |xi - foot| <= d_N",
         )
 
-    return sweeps._run(
+    return run_sweep(
         out,
         config=config,
         fn=fn,
         params=params,
         sampler=s,
-        state_names=sweeps.LIP_STATE,
+        state_names=LIP_STATE,
         chunk_size=chunk_size,
         overwrite=overwrite,
         progress=progress,
         plot=plot_fn if plot else None,
         devices=devices,
     )
+
+
+__all__ = [
+    "DEFAULT_LIP_BOX",
+    "LIP_STATE",
+    "LipChunk",
+    "LipParams",
+    "lip_chunk_fn",
+    "lip_controller",
+    "lip_duration",
+    "lip_monitor",
+    "lip_mjx_plant",
+    "lip_params",
+    "sweep_lip",
+]
