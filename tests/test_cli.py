@@ -19,14 +19,17 @@ from jaxloco import cli
 ROOT = Path(__file__).resolve().parents[1]
 PLAN = ROOT / "experiments" / "results" / "minlp_plans" / "scenario1_variable_sequence.json"
 
-# The cheapest run of each command (seconds on a CPU); stand's MJX compile is slow.
+# The cheapest run of each command.
 CHEAP_RUNS = {
     "vhip-roa": ["--samples", "64", "--no-figures", "--no-progress", "--duration", "2"],
     "sweep": ["vhip", "--backend", "jax", "--samples", "64", "--no-progress", "--no-plot"],
     "plan": ["--check", str(PLAN)],
     "stand": ["--batch", "2", "--duration", "0.1", "--no-render"],
 }
-SLOW_RUNS = {"stand"}
+# Each command's own tests check its --json document in-process (make test); here every
+# command runs as a process of its own, which proves stdout holds that document and nothing
+# else (import-time notices included). The compiling ones run with the slow tests.
+SLOW_RUNS = {"stand", "sweep", "vhip-roa"}
 OUT_FLAG = {"vhip-roa": "--out", "sweep": "--out", "stand": "--out"}
 
 
