@@ -9,6 +9,8 @@ import io
 import json
 import math
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -604,3 +606,22 @@ def test_cli_refuses_an_out_path_below_a_file(tmp_path, capsys):
     for out in (tmp_path, tmp_path / "file" / "plan.json"):
         assert cli.main(["plan", "--scenario", "1", "--out", str(out)]) == 2
         assert "--out" in capsys.readouterr().err
+
+
+def test_reading_and_verifying_plans_needs_no_solver(plan_file):
+    """Scenarios, plan documents and the verifier load without PySCIPOpt and CasADi (the
+    ``planner`` extra); a solver name says what is missing."""
+    code = (
+        "import sys\n"
+        "sys.modules['pyscipopt'] = sys.modules['casadi'] = None\n"
+        "import jaxloco.planners as pl\n"
+        f"assert pl.verify(pl.load_plan({str(plan_file)!r}))['ok']\n"
+        "assert pl.load_scenario('2').num_pieces == 10\n"
+        "try:\n"
+        "    pl.plan\n"
+        "except ImportError as e:\n"
+        "    print('missing:', e.name)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "missing: pyscipopt"
