@@ -6,7 +6,9 @@ the pelvis for ``push_duration`` seconds at a random time. The policy acts every
 seconds (``dt / timestep`` MJX steps): with ``control="pd"`` (default) the action sets joint
 position targets ``q_stand + action_scale * a`` tracked by a joint PD law evaluated every
 physics step (torques clipped to the actuator limits); with ``control="torque"`` it sets the
-torques ``a * effort_limit`` directly.
+torques ``a * effort_limit`` directly. Each physics step is a step of the MJX plant of the
+rollout engine (:func:`jaxloco.rollout.mjx_plant`, one physics step per plant step, the
+command written by :meth:`AtlasBalance.apply_action`).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from mujoco import mjx  # noqa: E402
 
 from jaxloco import robot as rb  # noqa: E402
 from jaxloco.control.render import stand_view  # noqa: E402
+from jaxloco.rollout import mjx_plant  # noqa: E402
 
 from .base import Env, State  # noqa: E402
 
@@ -85,6 +88,16 @@ class AtlasBalanceConfig:
     torque_weight: float = 0.1
 
 
+def _data(params, d):
+    del params
+    return d
+
+
+def _data_reset(params, d, x0):
+    del params, x0
+    return d
+
+
 def _strong(tree):
     """Drop weak types so that reset and step outputs have identical avals (no recompiles)."""
     return jax.tree.map(lambda x: x.astype(x.dtype) if isinstance(x, jax.Array) else x, tree)
@@ -127,6 +140,14 @@ class AtlasBalance(Env):
         self._pelvis = int(mj.body("pelvis").id)
         self._nu = int(mj.nu)
         self._renderer = None
+        self._plant = mjx_plant(
+            mj,
+            substeps=1,
+            apply_action=self.apply_action,
+            observe=_data,
+            reset=_data_reset,
+            model_for=self._model_for,
+        )
 
     def _validate_config(self) -> None:
         super()._validate_config()
@@ -192,6 +213,27 @@ class AtlasBalance(Env):
         tau = self._kp * (q_target - d.qpos[7:]) - self._kd * d.qvel[6:]
         return jnp.clip(tau, -self._effort, self._effort)
 
+    def _model_for(self, params, model):
+        del params, model
+        return self.robot.model  # the env's own MJX model (impl "jax")
+
+    def _pushing(self, d: mjx.Data, push_time: jax.Array) -> jax.Array:
+        return (d.time >= push_time) & (d.time < push_time + self.config.push_duration)
+
+    def apply_action(self, push, d: mjx.Data, action: jax.Array) -> mjx.Data:
+        """Write one physics step's command into ``d``: the PD torques (or torques) of
+        ``action`` and, while the push lasts, its force on the pelvis.
+
+        Args:
+          push: ``(push_time [s], push_force (3,) [N])`` of the episode.
+          d: the MJX data at the physics step's start.
+          action: the normalised action ``(nu,)``.
+        """
+        t_push, f_push = push
+        force = jnp.where(self._pushing(d, t_push), f_push, 0.0)
+        xfrc = jnp.zeros_like(d.xfrc_applied).at[self._pelvis, :3].set(force)
+        return d.replace(ctrl=self._torque(d, action), xfrc_applied=xfrc)
+
     # ---------------------------------------------------------------- API
     def reset(self, rng: jax.Array) -> State:
         """The keyframe with joint noise; push time, direction and magnitude are sampled."""
@@ -238,15 +280,12 @@ class AtlasBalance(Env):
         d0 = state.pipeline_state
         t_push, f_push = state.info["push_time"], state.info["push_force"]
 
+        count = jnp.zeros((), jnp.int32)
+
         def physics(d, _):
-            pushing = (d.time >= t_push) & (d.time < t_push + c.push_duration)
-            xfrc = (
-                jnp.zeros_like(d.xfrc_applied)
-                .at[self._pelvis, :3]
-                .set(jnp.where(pushing, f_push, 0.0))
-            )
-            d = d.replace(ctrl=self._torque(d, action), xfrc_applied=xfrc)
-            return mjx.step(self.robot.model, d), pushing
+            pushing = self._pushing(d, t_push)
+            d, _ = self._plant.step((t_push, f_push), (d, count), action, None, None)
+            return d, pushing
 
         d, pushing = jax.lax.scan(physics, d0, None, length=self._n_frames)
         finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))

@@ -10,9 +10,10 @@ One env step is one stance phase plus the step that ends it: the action chooses 
 foothold (relative to the stance foot, within ``l_max``) and, optionally, the stance
 duration ``T`` in ``[dt_step, t_step_max]``. During stance the CoP sits at the point of the
 foot nearest the instantaneous capture point (the CoP policy of the capturability
-analysis), so ``p`` is constant and the stance is integrated in closed form:
-``xi(T) = p + (xi0 - p) e^(omega T)``, ``s(T) = p + (s0 - p) e^(-omega T)`` with the ICP
-``xi = c + cd / omega`` (2.15) and the stable component ``s = c - cd / omega``.
+analysis), so ``p`` is constant and the stance is integrated in closed form with
+:func:`jaxloco.lip.icp_evolution`: ``xi(T) = p + (xi0 - p) e^(omega T)`` for the ICP
+``xi = c + cd / omega`` (2.15), (2.16) and, backwards in time, ``s(T) = p + (s0 - p)
+e^(-omega T)`` for the stable component ``s = c - cd / omega``.
 """
 
 from __future__ import annotations
@@ -141,7 +142,7 @@ class LIPStepRecovery(Env):
 
     # ---------------------------------------------------------------- model
     def _obs(self, s: LIPState) -> jax.Array:
-        xi = s.c + s.cd / self.omega
+        xi = lip.capture_point(s.c, s.cd, self.omega)
         return jnp.concatenate([s.c - s.foot, s.cd, xi - s.foot])
 
     def n_step_capturability(self, s: LIPState) -> jax.Array:
@@ -159,11 +160,12 @@ class LIPStepRecovery(Env):
         """Closed-form stance of ``duration`` seconds with the CoP at the foot point nearest
         the ICP (constant over the stance)."""
         w = self.omega
-        xi0 = s.c + s.cd / w
-        s0 = s.c - s.cd / w
+        xi0 = lip.capture_point(s.c, s.cd, w)
+        s0 = lip.capture_point(s.c, -s.cd, w)  # the stable component c - cd / omega
         p = s.foot + _clip_disc(xi0 - s.foot, self.config.r_foot)
-        xi = p + (xi0 - p) * jnp.exp(w * duration)
-        st = p + (s0 - p) * jnp.exp(-w * duration)
+        xi = lip.icp_evolution(xi0, p, w, duration)
+        # s' = -omega (s - p): the ICP's evolution run backwards in time.
+        st = lip.icp_evolution(s0, p, w, -duration)
         return LIPState(0.5 * (xi + st), 0.5 * w * (xi - st), s.foot)
 
     def decode_action(self, action: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -184,7 +186,7 @@ class LIPStepRecovery(Env):
         c = self.config
         s = state.pipeline_state
         after = self.stance(s, jnp.asarray(c.dt_step))
-        xi = after.c + after.cd / self.omega
+        xi = lip.capture_point(after.c, after.cd, self.omega)
         a_xy = _clip_disc((xi - s.foot) / max(c.l_max, 1e-12), 1.0)
         if c.variable_step_time:
             return jnp.concatenate([a_xy, -jnp.ones((1,), a_xy.dtype)])
@@ -200,7 +202,7 @@ class LIPStepRecovery(Env):
         s = LIPState(c, cd, foot)
         n_cap = self.n_step_capturability(s)
         zero = jnp.zeros((), dtype)
-        xi = c + cd / self.omega
+        xi = lip.capture_point(c, cd, self.omega)
         metrics = {
             "captured": (jnp.linalg.norm(xi - foot) <= self.config.r_foot).astype(dtype),
             "n_capturable": n_cap.astype(dtype),
@@ -245,7 +247,7 @@ class LIPStepRecovery(Env):
         was_done = state.done > 0
         new = jax.tree.map(lambda a, b: jnp.where(was_done, b, a), new, s)
         dtype = new.c.dtype
-        xi = new.c + new.cd / self.omega
+        xi = lip.capture_point(new.c, new.cd, self.omega)
         d_icp = jnp.linalg.norm(xi - new.foot)
         step_len = jnp.linalg.norm(offset)
         reward = (
