@@ -625,3 +625,18 @@ def test_reading_and_verifying_plans_needs_no_solver(plan_file):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "missing: pyscipopt"
+
+
+def test_cli_durations_from_a_plan(plan_file, tmp_path, capsys):
+    """Fixed timing at an earlier plan's durations (Table 5.3); a file without durations is
+    refused before solving."""
+    out = tmp_path / "fixed.json"
+    args = ["plan", "--scenario", "1", "--timing", "fixed", "--out", str(out)]
+    assert cli.main([*args, "--durations-from", str(plan_file), "--json"]) == 0
+    want = [p["duration"] for p in json.loads(plan_file.read_text())["pieces"]]
+    np.testing.assert_allclose(json.loads(capsys.readouterr().out)["durations"], want)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"pieces": [{"com": []}]}))
+    out.unlink()
+    assert cli.main([*args, "--durations-from", str(bad)]) == 2
+    assert "durations" in capsys.readouterr().err and not out.exists()

@@ -133,6 +133,16 @@ def _parse_durations(text: str) -> list[float]:
     return values
 
 
+def _durations_of(doc: dict, path: str) -> list[float]:
+    try:
+        durations = [float(p["duration"]) for p in doc["pieces"]]
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"--durations-from {path}: no piece durations in the plan") from None
+    if not durations:
+        raise ValueError(f"--durations-from {path}: the plan has no pieces")
+    return durations
+
+
 def _check(args: argparse.Namespace) -> int:
     given = [d for d, default in args._solve_defaults.items() if getattr(args, d) != default]
     if given:
@@ -197,9 +207,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {out}: {blocked} is a file, not a folder")
     durations = None
     if args.durations_from:
-        durations = [p["duration"] for p in load_plan(args.durations_from).get("pieces", [])]
-        if not durations:
-            raise ValueError(f"--durations-from {args.durations_from}: the plan has no pieces")
+        durations = _durations_of(load_plan(args.durations_from), args.durations_from)
     if args.durations:
         durations = _parse_durations(args.durations)
     if durations is not None and args.timing != "fixed":
