@@ -6,16 +6,17 @@ Usage::
 
 For each reduced-model env and batch, in microseconds per step (median over ``--steps``):
 
-* ``jit_call_us``: the vector env's jitted step (vmapped step + autoreset), waited on;
+* ``jit_call_us``: the vector env's jitted step (vmapped step + autoreset,
+  ``GymVectorEnv.step_on_device``), waited on;
 * ``transfer_per_leaf_us``: copying its outputs and info to NumPy one ``np.asarray`` per leaf,
-  which waits on each copy in turn (what ``GymVectorEnv.step`` did before session 6);
+  which waits on each copy in turn (what ``GymVectorEnv.step`` does on the CPU, where it is a
+  zero-copy view);
 * ``transfer_batched_us``: the same leaves through one ``jax.device_get``, which starts every
-  copy before waiting (what ``GymVectorEnv.step`` does on an accelerator now);
+  copy before waiting (what ``GymVectorEnv.step`` does on an accelerator);
 * ``step_us``: the whole ``GymVectorEnv.step`` (action check, call, transfer, info masks).
 
 The two transfer rows are timed on the same fresh outputs (a new jitted call before each
-timed copy), so their ratio is a same-run comparison. On the CPU ``np.asarray`` is a
-zero-copy view and ``GymVectorEnv`` keeps it; the batched transfer matters on a GPU.
+timed copy), so their ratio is a same-run comparison.
 """
 
 from __future__ import annotations
