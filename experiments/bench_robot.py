@@ -60,12 +60,13 @@ def _time(fn, *args, repeats: int = 3) -> tuple[float, float]:
 
 def _quantities(robot):
     def one(q, v):
+        data = rb.forward(robot, q, v)  # one forward pass for all five
         return (
-            rb.centroidal_momentum_matrix(robot, q),
-            rb.frame_jacobian(robot, q, "l_sole"),
-            rb.frame_jacobian(robot, q, "r_sole"),
-            rb.mass_matrix(robot, q),
-            rb.bias_forces(robot, q, v),
+            rb.ccrba(robot, data),
+            rb.frame_jacobian(robot, data, "l_sole"),
+            rb.frame_jacobian(robot, data, "r_sole"),
+            rb.crba(robot, data),
+            rb.nle(robot, data),
         )
 
     return one
@@ -103,17 +104,6 @@ WARP_CONTACTS = 32  # per world, in the contact buffer MuJoCo Warp shares across
 WARP_NJMAX = 256  # constraint rows per world
 
 
-def _step_fn(m: mjx.Model, n_steps: int):
-    def rollout(d):
-        def body(d, _):
-            return jax.vmap(mjx.step, in_axes=(None, 0))(m, d), None
-
-        d, _ = jax.lax.scan(body, d, None, length=n_steps)
-        return d
-
-    return jax.jit(rollout)
-
-
 def _init_data(mj_model: mujoco.MjModel, m: mjx.Model, batch: int, key_name: str | None, impl):
     qpos = mj_model.qpos0.copy()
     if key_name is not None:
@@ -136,7 +126,7 @@ def bench_step(mj_model, key_name, batch, n_steps, impl="jax"):
     """Steps/s of ``n_steps`` vmapped ``mjx.step`` calls at ``batch`` worlds."""
     m = sim.warp_model(mj_model) if impl == "warp" else mjx.put_model(mj_model)
     d = _init_data(mj_model, m, batch, key_name, impl)
-    fn = _step_fn(m, n_steps)
+    fn = sim.open_loop(m, n_steps)
     first, best = _time(fn, d, repeats=2)
     out = jax.block_until_ready(fn(d))
     finite = bool(jnp.all(jnp.isfinite(out.qpos)))
@@ -150,30 +140,26 @@ def bench_step(mj_model, key_name, batch, n_steps, impl="jax"):
 
 
 def _stages():
-    """The stages of ``mjx.step`` (forward.py of mujoco-mjx 3.17), in order."""
-    from mujoco.mjx._src import collision_driver, constraint, forward, smooth, solver
+    """The stages of ``mjx.step`` (MJX's public stage functions), in order."""
 
     def kin(m, d):
-        return smooth.com_pos(m, smooth.kinematics(m, d))
+        return mjx.com_pos(m, mjx.kinematics(m, d))
 
     def mass(m, d):
-        return smooth.factor_m(m, smooth.crb(m, d))
-
-    def velocity(m, d):
-        return forward.fwd_velocity(m, d)
+        return mjx.factor_m(m, mjx.crb(m, d))
 
     def smooth_acc(m, d):
-        return forward.fwd_acceleration(m, forward.fwd_actuation(m, d))
+        return mjx.fwd_acceleration(m, mjx.fwd_actuation(m, d))
 
     return [
         ("kinematics+com_pos", kin),
         ("crb+factor_m", mass),
-        ("collision", collision_driver.collision),
-        ("make_constraint", constraint.make_constraint),
-        ("fwd_velocity (com_vel, rne, passive)", velocity),
+        ("collision", mjx.collision),
+        ("make_constraint", mjx.make_constraint),
+        ("fwd_velocity (com_vel, rne, passive)", mjx.fwd_velocity),
         ("actuation+acceleration", smooth_acc),
-        ("constraint solver", solver.solve),
-        ("euler", forward.euler),
+        ("constraint solver", mjx.solve),
+        ("euler", mjx.euler),
     ]
 
 

@@ -26,7 +26,7 @@ this order, writing the JSON after every item so a run cut short keeps what it m
 
 Usage::
 
-    .venv/bin/python experiments/bench_wbc.py --out experiments/results/bench_wbc.json \
+    python experiments/bench_wbc.py [--out experiments/results/bench_wbc/<device>.json] \
         [--quick] [--budget-s 170] [--batches 8192]
 
 Writes the JSON and a PNG (steps/s vs batch) next to it.
@@ -38,7 +38,6 @@ import argparse
 import importlib.util
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -48,20 +47,13 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from jaxloco import robot as rb  # noqa: E402
-from jaxloco import sim  # noqa: E402
-from jaxloco.control import momentum  # noqa: E402
-from jaxloco.control.balance import StandingController  # noqa: E402
+from jaxloco import results_path, run_info, sim
+from jaxloco import robot as rb
+from jaxloco.commands._common import write_json
+from jaxloco.control import RobotObs, StandingController, momentum, observe
+from jaxloco.control.balance import FAST_QP_OPTIONS
 
 ADMM_ITER = 100  # jaxloco.qp / BoxOSQP iteration cap
-
-
-def _device() -> str:
-    d = jax.devices()[0]
-    return f"{jax.default_backend()}: {d.device_kind}"
 
 
 def _timed(f, *args):
@@ -71,14 +63,25 @@ def _timed(f, *args):
 
 
 def controllers(robot) -> dict:
-    """The controller configurations compared (name -> StandingController)."""
+    """The controller configurations compared: name -> (StandingController, share_data).
+
+    ``share_data``: the closed loop hands the controller the simulator's own kinematics
+    (``obs.data``); ``False`` (``newton_recompute``): the controller runs
+    ``robot.forward`` from ``(qpos, qvel)`` itself."""
+    newton = StandingController(robot)
     return {
-        "newton": StandingController(robot),
-        "newton_recompute": StandingController(robot, reuse_data=False),
-        "admm_condensed": StandingController(robot, solver="jaxloco", max_iter=ADMM_ITER),
-        "boxosqp_condensed": StandingController(robot, solver="boxosqp", max_iter=ADMM_ITER),
-        "full_jaxloco": StandingController(
-            robot, solver="jaxloco", formulation="full", max_iter=ADMM_ITER, solver_options=()
+        "newton": (newton, True),
+        "newton_recompute": (newton, False),
+        "admm_condensed": (StandingController(robot, solver="jaxloco", max_iter=ADMM_ITER), True),
+        "boxosqp_condensed": (
+            StandingController(robot, solver="boxosqp", max_iter=ADMM_ITER),
+            True,
+        ),
+        "full_jaxloco": (
+            StandingController(
+                robot, solver="jaxloco", formulation="full", max_iter=ADMM_ITER, solver_options=()
+            ),
+            True,
         ),
     }
 
@@ -90,9 +93,10 @@ def _pushes(batch: int, dt):
     return sim.Disturbances.pulse(jnp.asarray(force, dt), 0.02, 0.1)
 
 
-def closed_loop(robot, name, ctl, batch: int, steps: int, impl: str = "jax") -> dict:
-    """Closed-loop controlled steps/s at ``batch`` worlds; one compile, timed apart."""
-    fn = sim.make_simulator(robot, ctl, steps, impl=impl)
+def closed_loop(robot, name, ctl, batch: int, steps: int, impl: str = "jax", share=True) -> dict:
+    """Closed-loop controlled steps/s at ``batch`` worlds (per-world parameters); one
+    compile, timed apart."""
+    fn = sim.make_simulator(robot, ctl, steps, impl=impl, share_data=share)
     model = None if impl == "jax" else sim.sim_model(robot, impl)
     d0 = sim.initial_data(robot, batch, model=model)
     params = sim.batch_params(ctl.default_params(), batch)
@@ -106,6 +110,7 @@ def closed_loop(robot, name, ctl, batch: int, steps: int, impl: str = "jax") -> 
     return {
         "controller": name,
         "impl": impl,
+        "shared_kinematics": bool(share and impl == "jax"),
         "solver": ctl.solver,
         "formulation": ctl.formulation,
         "qp_max_iter": ctl.max_iter,
@@ -140,24 +145,33 @@ def sim_only(robot, batch: int, steps: int) -> dict:
     return {"batch": batch, "steps": steps, "compile_s": compile_s, "wall_s": wall}
 
 
+def _tied(obs, s):
+    """``obs`` tied to the controller state (a no-op numerically) so XLA cannot hoist the
+    controller's data-dependent work out of a loop over fixed data."""
+    tiny = 1e-30 * jax.tree_util.tree_leaves(s)[0].ravel()[0]
+    return jax.tree_util.tree_map(
+        lambda x: x + tiny.astype(x.dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, obs
+    )
+
+
+def _shared_obs(robot, d) -> RobotObs:
+    """The observation the closed loop gives a controller: the state and its kinematics."""
+    return RobotObs(d.time, d.qpos, d.qvel, rb.from_mjx_data(robot, d))
+
+
 def control_only(robot, ctl, batch: int, steps: int) -> dict:
     """The controller alone: ``steps`` ticks per world on fixed (forward) data."""
     d0 = sim.initial_data(robot, batch)
     params = sim.batch_params(ctl.default_params(), batch)
 
     def one(p, d):
+        obs = _shared_obs(robot, d)
+
         def body(s, _):
-            # Tie the data to the carry (a no-op numerically) so XLA cannot hoist the
-            # controller's data-dependent work out of the loop.
-            tiny = 1e-30 * s.info.tau[0]
-            dk = jax.tree_util.tree_map(
-                lambda x: x + tiny.astype(x.dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x,
-                d,
-            )
-            s, ctrl = ctl(p, s, dk)
+            s, ctrl, _ = ctl.step(p, s, _tied(obs, s))
             return s, ctrl[0]
 
-        s, u = jax.lax.scan(body, ctl.init(p, d), None, length=steps)
+        s, u = jax.lax.scan(body, ctl.init(p, obs), None, length=steps)
         return u
 
     t = time.perf_counter()
@@ -170,7 +184,7 @@ def control_only(robot, ctl, batch: int, steps: int) -> dict:
 
 def wbc_problems(robot, batch: int, seed: int = 0):
     """A batch of real WBC QPs (full form) at perturbed standing states."""
-    ctl = StandingController(robot, reuse_data=False)
+    ctl = StandingController(robot)
     rng = np.random.default_rng(seed)
     q0 = np.asarray(robot.keyframes["stand"])
     q = np.repeat(q0[None], batch, 0)
@@ -181,7 +195,7 @@ def wbc_problems(robot, batch: int, seed: int = 0):
     dt = robot.model.body_mass.dtype
 
     def build(q, v):
-        return ctl.build_qp(params, rb.make_data(robot, q, v))[0]
+        return ctl.build_qp(params, ctl.terms(observe(0.0, q, v)))[0]
 
     return jax.block_until_ready(jax.jit(jax.vmap(build))(jnp.asarray(q, dt), jnp.asarray(v, dt)))
 
@@ -199,8 +213,6 @@ QP_CASES = (
 
 def qp_compare(robot, qps, nv: int, repeats: int = 3, keep_going=lambda: True) -> dict:
     """All solvers on the same batch of WBC QPs from a cold start."""
-    from jaxloco.control.balance import FAST_QP_OPTIONS
-
     out, objs = {}, {}
     batch = int(qps.q.shape[0])
     n_rho = qps.q.shape[-1] - nv
@@ -261,30 +273,41 @@ def pin_threads(cpus: set[int]) -> None:
             pass
 
 
+def _tick_out(out):
+    """``(cstate, ctrl, info)`` -> ``(cstate, ctrl, QP iterations)``."""
+    cstate, ctrl, info = out
+    return cstate, ctrl, info.qp.iterations
+
+
 def tick_latency(
-    robot, name, ctl, n_ticks: int, push_force=150.0, scan_ticks=200, interface="data"
+    robot, name, ctl, n_ticks: int, push_force=150.0, scan_ticks=200, interface="data", share=True
 ) -> dict:
     """Single-world tick latency: host loop (dispatch included) and in-executable.
 
-    ``interface="data"`` passes the whole ``mjx.Data`` to the compiled tick (as inside
-    :func:`jaxloco.sim.simulate`); ``"qv"`` (controllers with ``reuse_data=False``) passes
-    only ``qpos, qvel``, as a robot's state estimator would (measured: about the same cost;
-    flattening the Data pytree is not what a standalone tick pays for)."""
+    ``interface="data"`` passes the observation the closed loop builds from the
+    simulator's ``mjx.Data`` (with ``share``: its kinematics as ``obs.data``, as inside
+    :func:`jaxloco.sim.simulate`; else ``obs.data = None``); ``"qv"`` passes only ``qpos,
+    qvel`` (and the time), as a robot's state estimator would, and the controller runs
+    ``robot.forward`` itself."""
     params = ctl.default_params()
     d = jax.tree_util.tree_map(lambda x: x[0], sim.initial_data(robot, 1))
-    state = ctl.init(params, d)
     pelvis = int(robot.mj_model.site_bodyid[robot.site_id("pelvis")])
     m = robot.model
+
+    def obs_of(d):
+        if interface == "data" and share:
+            return _shared_obs(robot, d)
+        return observe(d.time, d.qpos, d.qvel)
+
+    state = ctl.init(params, obs_of(d))
     t = time.perf_counter()
     if interface == "qv":
-        if ctl.reuse_data:
-            raise ValueError("interface='qv' needs a controller with reuse_data=False")
-        template = d
-        f = jax.jit(lambda p, s, q, v: ctl(p, s, template.replace(qpos=q, qvel=v)))
-        f = f.lower(params, state, d.qpos, d.qvel).compile()
-        tick = lambda p, s, d: f(p, s, d.qpos, d.qvel)  # noqa: E731
+        f = jax.jit(lambda p, s, t, q, v: _tick_out(ctl.step(p, s, observe(t, q, v))))
+        f = f.lower(params, state, d.time, d.qpos, d.qvel).compile()
+        tick = lambda p, s, d: f(p, s, d.time, d.qpos, d.qvel)  # noqa: E731
     else:
-        tick = jax.jit(ctl.__call__).lower(params, state, d).compile()
+        f = jax.jit(lambda p, s, d: _tick_out(ctl.step(p, s, obs_of(d))))
+        tick = f.lower(params, state, d).compile()
     compile_s = time.perf_counter() - t
 
     def post(d, ctrl, on):
@@ -293,27 +316,24 @@ def tick_latency(
 
     pre = jax.jit(lambda d: sim.stages_before_control(m, d)).lower(d).compile()
     d = pre(d)
-    state, ctrl = tick(params, state, d)
+    state, ctrl, _ = tick(params, state, d)
     post = jax.jit(post).lower(d, ctrl, jnp.bool_(False)).compile()
     times, iters = [], []
     for k in range(n_ticks):
         jax.block_until_ready(d)  # the previous tick's simulation is not part of this tick
         t = time.perf_counter()
-        state, ctrl = tick(params, state, d)
+        state, ctrl, n_iter = tick(params, state, d)
         ctrl.block_until_ready()
         times.append(time.perf_counter() - t)
-        iters.append(int(state.info.qp.iterations))
+        iters.append(int(n_iter))
         d = pre(post(d, ctrl, jnp.bool_((k >= 50) & (k < 100))))
     ms = np.asarray(times[5:]) * 1e3
 
     def many(p, s, d):
+        obs = obs_of(d)
+
         def body(s, _):
-            tiny = 1e-30 * s.info.tau[0]  # see control_only
-            dk = jax.tree_util.tree_map(
-                lambda x: x + tiny.astype(x.dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x,
-                d,
-            )
-            s, u = ctl(p, s, dk)
+            s, u, _ = ctl.step(p, s, _tied(obs, s))
             return s, u[0]
 
         return jax.lax.scan(body, s, None, length=scan_ticks)[1]
@@ -326,7 +346,7 @@ def tick_latency(
         "interface": interface,
         "solver": ctl.solver,
         "formulation": ctl.formulation,
-        "reuse_data": ctl.reuse_data,
+        "shared_kinematics": bool(share and interface == "data"),
         "ticks": len(ms),
         "median_ms": float(np.median(ms)),
         "p99_ms": float(np.percentile(ms, 99)),
@@ -340,7 +360,12 @@ def tick_latency(
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", type=Path, default=ROOT / "experiments/results/bench_wbc.json")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="result JSON (default: experiments/results/bench_wbc/<device>.json)",
+    )
     p.add_argument("--quick", action="store_true")
     p.add_argument("--batches", type=int, nargs="*", default=None)
     p.add_argument("--steps", type=int, default=None, help="closed-loop ticks per run")
@@ -386,10 +411,7 @@ def main(argv=None) -> int:
     robot = rb.load("atlas")
     ctls = controllers(robot)
     result = {
-        "device": _device(),
-        "backend": jax.default_backend(),
-        "host": platform.processor() or platform.machine(),
-        "jax": jax.__version__,
+        **run_info(),
         "quick": args.quick,
         "budget_s": args.budget_s,
         "default_controller": {"formulation": "condensed", "solver": "newton", "max_iter": 8},
@@ -401,11 +423,12 @@ def main(argv=None) -> int:
         "tick_latency": [],
         "skipped": [],
     }
+    args.out = Path(args.out or results_path("bench_wbc"))
     args.out.parent.mkdir(parents=True, exist_ok=True)
 
     def save():
         result["elapsed_s"] = time.perf_counter() - t_start
-        args.out.write_text(json.dumps(result, indent=2))
+        write_json(args.out, result)
 
     def attempt(label, fn):
         """Run one item unless the budget is spent; record errors and skips."""
@@ -425,7 +448,7 @@ def main(argv=None) -> int:
     for b in batches if "closed_loop" in parts else ():
         row = attempt(
             f"closed loop newton batch {b}",
-            lambda b=b: closed_loop(robot, "newton", ctls["newton"], b, steps),
+            lambda b=b: closed_loop(robot, "newton", ctls["newton"][0], b, steps),
         )
         if row is None:
             continue
@@ -433,7 +456,7 @@ def main(argv=None) -> int:
         save()
         s = attempt(f"sim only batch {b}", lambda b=b: sim_only(robot, b, steps))
         c = attempt(
-            f"control only batch {b}", lambda b=b: control_only(robot, ctls["newton"], b, steps)
+            f"control only batch {b}", lambda b=b: control_only(robot, ctls["newton"][0], b, steps)
         )
         split = {"batch": b, "closed_loop_steps_per_s": row["controlled_steps_per_s"]}
         if s:
@@ -464,7 +487,7 @@ def main(argv=None) -> int:
             for name in ("boxosqp_condensed", "admm_condensed"):
                 r = attempt(
                     f"closed loop {name} batch {b}",
-                    lambda n=name, b=b: closed_loop(robot, n, ctls[n], b, steps),
+                    lambda n=name, b=b: closed_loop(robot, n, ctls[n][0], b, steps),
                 )
                 if r:
                     result["closed_loop_solvers"].append(r)
@@ -477,7 +500,13 @@ def main(argv=None) -> int:
                 r = attempt(
                     f"closed loop newton_recompute {impl} batch {b}",
                     lambda b=b, i=impl: closed_loop(
-                        robot, "newton_recompute", ctls["newton_recompute"], b, steps, impl=i
+                        robot,
+                        "newton_recompute",
+                        ctls["newton_recompute"][0],
+                        b,
+                        steps,
+                        impl=i,
+                        share=False,
                     ),
                 )
                 if r:
@@ -499,7 +528,9 @@ def main(argv=None) -> int:
         for name, iface in [*cases, ("full_jaxloco", "data")]:
             r = attempt(
                 f"tick latency {name} ({iface})",
-                lambda n=name, i=iface: tick_latency(robot, n, ctls[n], n_ticks, interface=i),
+                lambda n=name, i=iface: tick_latency(
+                    robot, n, ctls[n][0], n_ticks, interface=i, share=ctls[n][1]
+                ),
             )
             if r:
                 result["tick_latency"].append(r)
@@ -512,7 +543,9 @@ def main(argv=None) -> int:
             for name, iface in (cases[0], cases[2]):
                 r = attempt(
                     f"tick latency {name} ({iface}), pinned to CPU {args.pin_cpu}",
-                    lambda n=name, i=iface: tick_latency(robot, n, ctls[n], n_ticks, interface=i),
+                    lambda n=name, i=iface: tick_latency(
+                        robot, n, ctls[n][0], n_ticks, interface=i, share=ctls[n][1]
+                    ),
                 )
                 if r:
                     result["tick_latency"].append(dict(r, pinned_cpu=args.pin_cpu))

@@ -4,14 +4,15 @@ Two comparisons, written to JSON:
 
 1. ``step``: open-loop ``mjx.step`` from the ``stand`` keyframe (zero torques, small random
    velocities) for a batch of worlds; the largest ``qpos`` difference after each horizon.
-2. ``closed_loop``: the standing controller (``reuse_data=False``, the only kind Warp can
-   drive) with pelvis pushes, simulated with ``impl="jax"`` and ``impl="warp"``; fall
-   flags, CoM errors and the final CoM difference per world.
+2. ``closed_loop``: the standing controller computing its own kinematics (``obs.data =
+   None``, the only way under Warp; the same for both) with pelvis pushes, simulated with
+   ``impl="jax"`` and ``impl="warp"``; fall flags, CoM errors and the final CoM difference
+   per world.
 
 Needs warp-lang (``make warp``); runs on a CUDA GPU, or on the CPU with Warp's CPU kernels.
 Usage::
 
-    python experiments/check_warp.py --out results/check_warp.json [--batch 64 --steps 500]
+    python experiments/check_warp.py [--batch 64 --steps 500]  # -> results/check_warp/<device>.json
 """
 
 from __future__ import annotations
@@ -27,15 +28,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from jaxloco import robot as rb  # noqa: E402
-from jaxloco import sim  # noqa: E402
-from jaxloco.control.balance import StandingController  # noqa: E402
-
-sys.path.insert(0, str(ROOT / "experiments"))
-from bench_robot import _step_fn  # noqa: E402  (open-loop scan of vmapped mjx.step)
+from jaxloco import results_path, run_info, sim
+from jaxloco import robot as rb
+from jaxloco.commands._common import write_json
+from jaxloco.control import StandingController
 
 
 def step_agreement(robot, batch: int, horizons=(10, 50, 250)) -> list[dict]:
@@ -48,8 +44,8 @@ def step_agreement(robot, batch: int, horizons=(10, 50, 250)) -> list[dict]:
 
     rows = []
     for n in horizons:
-        qj = np.asarray(_step_fn(robot.model, n)(dj).qpos)
-        qw = np.asarray(_step_fn(mw, n)(dw).qpos)
+        qj = np.asarray(sim.open_loop(robot.model, n)(dj).qpos)
+        qw = np.asarray(sim.open_loop(mw, n)(dw).qpos)
         rows.append(
             {
                 "steps": n,
@@ -63,7 +59,7 @@ def step_agreement(robot, batch: int, horizons=(10, 50, 250)) -> list[dict]:
 
 def closed_loop_agreement(robot, batch: int, steps: int) -> dict:
     """The standing controller under both implementations, same pushes."""
-    ctl = StandingController(robot, reuse_data=False)
+    ctl = StandingController(robot)  # under Warp it computes its own kinematics
     rng = np.random.default_rng(1)
     force = np.zeros((batch, 3))
     force[:, :2] = rng.normal(size=(batch, 2)) * 60.0
@@ -74,9 +70,12 @@ def closed_loop_agreement(robot, batch: int, steps: int) -> dict:
         model = None if impl == "jax" else sim.sim_model(robot, "warp")
         d0 = sim.initial_data(robot, batch, model=model)
         t = time.perf_counter()
-        res = jax.block_until_ready(sim.simulate(robot, ctl, d0, steps, push, impl=impl))
+        res = sim.simulate(
+            robot, ctl, d0, steps, push, impl=impl, log_every=steps, share_data=False
+        )
+        res = jax.block_until_ready(res)
         s = jax.device_get(res.summary)
-        coms[impl] = np.asarray(res.controller_state.info.com)
+        coms[impl] = np.asarray(res.log.com[:, -1])  # the last tick's CoM
         out[impl] = {
             "first_call_s": time.perf_counter() - t,
             "fall_rate": float(np.mean(s.fell)),
@@ -90,7 +89,12 @@ def closed_loop_agreement(robot, batch: int, steps: int) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", type=Path, default=ROOT / "results/check_warp.json")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="result JSON (default: experiments/results/check_warp/<device>.json)",
+    )
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--steps", type=int, default=500, help="closed-loop ticks (2 ms each)")
     args = p.parse_args(argv)
@@ -99,15 +103,14 @@ def main(argv=None) -> int:
         return 2
     t_start = time.perf_counter()
     robot = rb.load("atlas")
-    dev = jax.devices()[0]
-    result = {"device": f"{jax.default_backend()}: {dev.device_kind}", "jax": jax.__version__}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
+    result = run_info()
+    args.out = Path(args.out or results_path("check_warp"))
     result["step"] = step_agreement(robot, args.batch)
-    args.out.write_text(json.dumps(result, indent=2))
+    write_json(args.out, result)
     print(json.dumps(result["step"]))
     result["closed_loop"] = closed_loop_agreement(robot, args.batch, args.steps)
     result["wall_s"] = time.perf_counter() - t_start
-    args.out.write_text(json.dumps(result, indent=2))
+    write_json(args.out, result)
     print(json.dumps(result["closed_loop"]))
     return 0
 

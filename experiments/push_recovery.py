@@ -3,14 +3,14 @@
 Atlas stands (momentum QP, thesis ch. 3) and receives one horizontal push on the pelvis
 of duration ``D`` at ``t = 0.3 s`` in each of several directions; the impulse is swept as
 a fraction ``r`` of the LIP bound (the ICP leaving the support polygon,
-``jaxloco.control.stand.lip_max_impulse``). A world fails if the pelvis drops below
+``jaxloco.control.lip_max_impulse``). A world fails if the pelvis drops below
 0.55 m, or if at the end its CoM or ICP is outside the support rectangle (it is tipping
 over and would have to step). For each direction the largest impulse rejected (below the
 first failure) is compared with the LIP bound.
 
 Usage::
 
-    .venv/bin/python experiments/push_recovery.py --out experiments/results/push_recovery.json \
+    python experiments/push_recovery.py [--out experiments/results/push_recovery/<device>.json] \
         [--quick] [--directions 8 --levels 16 --duration 2.0]
 
 Writes the JSON and a PNG next to it.
@@ -28,13 +28,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from jaxloco import robot as rb  # noqa: E402
-from jaxloco import sim  # noqa: E402
-from jaxloco.control import stand  # noqa: E402
-from jaxloco.control.balance import StandingController  # noqa: E402
+from jaxloco import results_path, run_info, sim
+from jaxloco import robot as rb
+from jaxloco.commands._common import write_json
+from jaxloco.control import StandingController, corner_positions, edge_distance, lip_max_impulse
 
 PUSH_START = 0.3
 MARGIN = 0.02  # m, CoM/ICP outside the support rectangle at the end -> failure
@@ -42,7 +39,12 @@ MARGIN = 0.02  # m, CoM/ICP outside the support rectangle at the end -> failure
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", type=Path, default=ROOT / "experiments/results/push_recovery.json")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="result JSON (default: experiments/results/push_recovery/<device>.json)",
+    )
     p.add_argument("--quick", action="store_true")
     p.add_argument("--directions", type=int, default=None)
     p.add_argument("--levels", type=int, default=None)
@@ -61,7 +63,7 @@ def main(argv=None) -> int:
     )
     params = ctl.default_params()
     com_ref = np.asarray(params.com_ref)
-    corners = stand._corner_positions(robot)
+    corners = corner_positions(robot)
     lo, hi = corners[:, :2].min(0), corners[:, :2].max(0)
     mass = robot.total_mass
     omega = float(np.sqrt(9.81 / com_ref[2]))
@@ -72,8 +74,8 @@ def main(argv=None) -> int:
     )
     ratios = np.linspace(args.max_ratio / n_lev, args.max_ratio, n_lev)
     u = np.stack([np.cos(theta), np.sin(theta)], -1)
-    dist = stand.edge_distance(com_ref[:2], u, lo, hi)
-    lip = stand.lip_max_impulse(dist, omega, mass, args.push_duration)  # (n_dir,)
+    dist = edge_distance(com_ref[:2], u, lo, hi)
+    lip = lip_max_impulse(dist, omega, mass, args.push_duration)  # (n_dir,)
     imp = lip[:, None] * ratios[None, :]  # (n_dir, n_lev)
     force = np.zeros((n_dir, n_lev, 3))
     force[..., :2] = (imp / args.push_duration)[..., None] * u[:, None, :]
@@ -106,7 +108,7 @@ def main(argv=None) -> int:
         rejected.append(float(imp[i, first_fail - 1]) if first_fail > 0 else 0.0)
     rejected = np.asarray(rejected)
     out = {
-        "device": f"{jax.default_backend()}: {jax.devices()[0].device_kind}",
+        **run_info(),
         "solver": args.solver,
         "push_duration_s": args.push_duration,
         "push_start_s": PUSH_START,
@@ -133,8 +135,8 @@ def main(argv=None) -> int:
         "grid_resolution_ratio": float(ratios[1] - ratios[0]) if n_lev > 1 else None,
         "qp_nonconverged": int(np.sum(res.summary.qp_nonconverged)),
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=2))
+    args.out = Path(args.out or results_path("push_recovery"))
+    write_json(args.out, out)
     _plot(out, args.out.with_suffix(".png"))
     print(
         json.dumps(

@@ -2,9 +2,10 @@
 ``make warp``; runs on a CUDA GPU or, slowly, on the CPU)."""
 
 import importlib.util
-import sys
-from pathlib import Path
 
+import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
 pytestmark = pytest.mark.slow  # Warp compiles its kernels on first use (minutes on a CPU)
@@ -12,10 +13,9 @@ pytestmark = pytest.mark.slow  # Warp compiles its kernels on first use (minutes
 if importlib.util.find_spec("warp") is None:
     pytest.skip("needs warp-lang (make warp)", allow_module_level=True)
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-import check_warp  # noqa: E402
-
 from jaxloco import robot as rb  # noqa: E402
+from jaxloco import sim  # noqa: E402
+from jaxloco.control import StandingController  # noqa: E402
 
 # Zero-torque Atlas collapses from `stand`; both run 2 solver iterations per step, with
 # different contact solvers, so joint angles drift apart by ~1e-3 rad in 20 ms while the
@@ -31,15 +31,33 @@ def atlas():
 
 
 def test_open_loop_steps_agree(atlas):
-    rows = check_warp.step_agreement(atlas, 4, horizons=(10,))
-    assert rows[0]["finite"]
-    assert rows[0]["max_abs_qpos_diff"] < SHORT_QPOS_TOL
-    assert rows[0]["max_pelvis_z_diff_m"] < SHORT_PELVIS_Z_TOL_M
+    batch = 4
+    rng = np.random.default_rng(0)
+    v = jnp.asarray(0.05 * rng.standard_normal((batch, atlas.nv)), jnp.float32)
+    mw = sim.sim_model(atlas, "warp")
+    dj = sim.initial_data(atlas, batch).replace(qvel=v)
+    dw = sim.initial_data(atlas, batch, model=mw).replace(qvel=v)
+    qj = np.asarray(sim.open_loop(atlas.model, 10)(dj).qpos)
+    qw = np.asarray(sim.open_loop(mw, 10)(dw).qpos)
+    assert np.isfinite(qw).all()
+    assert np.max(np.abs(qw - qj)) < SHORT_QPOS_TOL
+    assert np.max(np.abs(qw[:, 2] - qj[:, 2])) < SHORT_PELVIS_Z_TOL_M
 
 
 def test_closed_loop_agrees(atlas):
-    out = check_warp.closed_loop_agreement(atlas, 2, 100)
+    batch, steps = 2, 100
+    ctl = StandingController(atlas)
+    rng = np.random.default_rng(1)
+    force = np.zeros((batch, 3))
+    force[:, :2] = rng.normal(size=(batch, 2)) * 60.0
+    push = sim.Disturbances.pulse(jnp.asarray(force, jnp.float32), 0.1, 0.1)
+    coms = {}
     for impl in ("jax", "warp"):
-        assert out[impl]["finite"]
-        assert out[impl]["fall_rate"] == 0.0
-    assert out["max_final_com_diff_m"] < COM_TOL_M
+        model = None if impl == "jax" else sim.sim_model(atlas, "warp")
+        d0 = sim.initial_data(atlas, batch, model=model)
+        res = sim.simulate(atlas, ctl, d0, steps, push, impl=impl, log_every=steps)
+        res = jax.block_until_ready(res)
+        coms[impl] = np.asarray(res.log.com[:, -1])
+        assert np.isfinite(coms[impl]).all()
+        assert not np.any(np.asarray(res.summary.fell))
+    assert np.max(np.abs(coms["warp"] - coms["jax"])) < COM_TOL_M
