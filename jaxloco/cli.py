@@ -11,30 +11,17 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
-import importlib.util
 import io
 import sys
 
 from jaxloco import __version__
 
-# name -> (modules, first that exists is used; one-line help)
-_COMMANDS: dict[str, tuple[tuple[str, ...], str]] = {
-    "vhip-roa": (
-        ("jaxloco.commands.vhip_roa", "jaxloco.studies.vhip_roa"),
-        "reproduce chapter 4: VHIP regions of attraction",
-    ),
-    "sweep": (
-        ("jaxloco.commands.sweep", "jaxloco.sweeps"),
-        "capturability sweeps at scale (VHIP regions, LIP N-step)",
-    ),
-    "plan": (
-        ("jaxloco.commands.plan", "jaxloco.planners.cli"),
-        "plan CoM trajectories and footholds (chapter-5 MINLP)",
-    ),
-    "stand": (
-        ("jaxloco.commands.stand", "jaxloco.control.stand"),
-        "Atlas standing and push recovery with the momentum QP",
-    ),
+# name -> one-line help; the command's module is jaxloco.commands.<name with _ for ->
+_COMMANDS: dict[str, str] = {
+    "vhip-roa": "reproduce chapter 4: VHIP regions of attraction",
+    "sweep": "capturability sweeps at scale (VHIP regions, LIP N-step)",
+    "plan": "plan CoM trajectories and footholds (chapter-5 MINLP)",
+    "stand": "Atlas standing and push recovery with the momentum QP",
 }
 
 # What mujoco.mjx prints to stdout on import when the optional warp-lang is missing;
@@ -44,14 +31,9 @@ _MJX_NOTICES = ("Failed to import warp:", "Failed to import mujoco_warp:")
 
 def command_module(name: str) -> str:
     """The module that implements command ``name``."""
-    modules, _ = _COMMANDS[name]
-    for module in modules:
-        try:
-            if importlib.util.find_spec(module) is not None:
-                return module
-        except ModuleNotFoundError:  # a parent package that does not exist
-            continue
-    raise ModuleNotFoundError(f"no module for command {name!r} (tried {', '.join(modules)})")
+    if name not in _COMMANDS:
+        raise KeyError(name)
+    return f"jaxloco.commands.{name.replace('-', '_')}"
 
 
 class _NoticeFilter(io.TextIOBase):
@@ -133,7 +115,7 @@ def _build_parser(argv: list[str]) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"jaxloco {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="<command>")
     chosen = next((a for a in argv if not a.startswith("-")), None)
-    for name, (_, help_) in _COMMANDS.items():
+    for name, help_ in _COMMANDS.items():
         p = sub.add_parser(
             name,
             help=help_,
