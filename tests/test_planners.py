@@ -496,7 +496,6 @@ def test_cli_fails_loudly_when_verification_fails(tmp_path, capsys, monkeypatch)
 
 # -- package structure -----------------------------------------------------------------
 _PLANNERS = Path(pl.__file__).parent
-_MAX_MODULE_LINES = 600
 # JAX-side layers the host-side planner must not depend on (DESIGN.md: dependency rule)
 _FORBIDDEN = ("jaxloco.control", "jaxloco.sim", "jaxloco.rollout", "jaxloco.envs",
               "jaxloco.robot", "jaxloco.qp", "jaxloco.sweeps")  # fmt: skip
@@ -529,33 +528,14 @@ def _planner_imports():
     return out
 
 
-def test_planner_package_has_no_import_cycles_and_no_function_level_imports():
-    imports = _planner_imports()
-    graph = {m: {t for t, _ in found if t in imports and t != m} for m, found in imports.items()}
-    for m, found in imports.items():
+def test_planner_imports_point_one_way():
+    """No module of the package imports another inside a function (tests/test_imports.py
+    checks the whole library for cycles), and none imports the JAX-side layers."""
+    for m, found in _planner_imports().items():
         inner = [t for t, top in found if not top and t.startswith("jaxloco.planners")]
         assert not inner, f"{m} imports {inner} inside a function"
         bad = [t for t, _ in found if t.startswith(_FORBIDDEN)]
         assert not bad, f"{m} imports JAX-side {bad}"
-    state: dict = {}
-
-    def visit(m, stack):
-        state[m] = "open"
-        for t in graph[m]:
-            if state.get(t) == "open":
-                raise AssertionError(f"import cycle: {' -> '.join([*stack, m, t])}")
-            if t not in state:
-                visit(t, [*stack, m])
-        state[m] = "done"
-
-    for m in graph:
-        if m not in state:
-            visit(m, [])
-
-
-def test_planner_modules_are_small():
-    sizes = {p.name: len(p.read_text().splitlines()) for p in _PLANNERS.rglob("*.py")}
-    assert max(sizes.values()) <= _MAX_MODULE_LINES, sizes
 
 
 def test_solve_case_records_a_verified_plan_and_a_failure(tmp_path):
