@@ -9,6 +9,9 @@ Reduced models (pure functions over arrays shaped ``(..., n)``):
 Heavier parts load on first use: :mod:`jaxloco.rollout`, :mod:`jaxloco.sweeps`,
 :mod:`jaxloco.robot`, :mod:`jaxloco.qp`, :mod:`jaxloco.control`, :mod:`jaxloco.sim`,
 :mod:`jaxloco.envs`, :mod:`jaxloco.planners`.
+
+Result files: :func:`run_info` (the header every result JSON starts with) and
+:func:`results_path` (``experiments/results/<benchmark>/<device>.json``).
 """
 
 import importlib
