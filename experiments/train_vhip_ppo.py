@@ -53,6 +53,7 @@ test-set success rates next to the clipped controller's (JSON), training nothing
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import functools
 import json
@@ -64,18 +65,15 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxloco.envs import (
-    Env,
-    State,
-    VHIPBalance,
-    VHIPBalanceConfig,
-    brax_env,
-    load_policy,
-    save_policy,
-)
+from jaxloco.envs import Env, State, VHIPBalance, VHIPBalanceConfig
 
 from jaxloco import results_path, run_info, vhip
 from jaxloco.commands._common import write_json
+
+# Brax imports MJX, which prints notices on stdout when the optional warp is missing: keep
+# stdout for this script's own output (--evaluate prints JSON there).
+with contextlib.redirect_stdout(sys.stderr):
+    from jaxloco.envs import brax_env, load_policy, save_policy
 
 LOOSE_TOLERANCE = vhip.BalanceTolerance(c_x=0.05, c_z=0.05, cd_x=0.2, cd_z=0.2)
 
