@@ -621,8 +621,13 @@ def test_brax_training_wrapper_resets_to_fresh_states(vhip_env):
 
 @pytest.mark.slow
 def test_brax_ppo_trains_on_vhip(vhip_env):
+    """Brax PPO end to end, with gravity randomised per world through ``randomization_fn``."""
     from brax.training.agents.ppo import train as ppo
     from jaxloco.envs import brax_env
+
+    def randomize(params, rng):
+        scale = jax.vmap(lambda k: jax.random.uniform(k, minval=0.9, maxval=1.1))(rng)
+        return {"g": params["g"] * scale}
 
     with brax_env.training_compat():
         make_policy, params, metrics = ppo.train(
@@ -636,6 +641,7 @@ def test_brax_ppo_trains_on_vhip(vhip_env):
             unroll_length=10,
             num_evals=2,
             num_eval_envs=16,
+            randomization_fn=randomize,
             seed=0,
         )
     assert np.isfinite(metrics["eval/episode_reward"])
