@@ -206,6 +206,19 @@ def _num(x, where: str, positive: bool = False, nonneg: bool = False) -> float:
     return float(x)
 
 
+def _nonempty_list(doc: dict, key: str, source: str) -> list:
+    value = _get(doc, key, source)
+    if not isinstance(value, list) or not value:
+        raise ScenarioError(f"{source}: {key} must be a non-empty list")
+    return value
+
+
+def _unique(names: list[str], what: str, source: str) -> list[str]:
+    if len(set(names)) != len(names):
+        raise ScenarioError(f"{source}: {what} names must be unique, got {names}")
+    return names
+
+
 def _in_region(region: Region, p: np.ndarray, tol: float = 1e-6) -> bool:
     q = region.to_local(p)
     return abs(q[2]) <= tol and bool(np.all(region.A @ q[:2] <= region.b + tol))
@@ -225,11 +238,8 @@ def parse_scenario(doc: dict, source: str = "<dict>") -> Scenario:
         )
     name = str(_get(doc, "name", source))
     gravity = _vec(_get(doc, "gravity", source), 3, f"{source}: gravity")
-    raw_regions = _get(doc, "regions", source)
-    if not isinstance(raw_regions, list) or not raw_regions:
-        raise ScenarioError(f"{source}: regions must be a non-empty list")
     regions = []
-    for k, r in enumerate(raw_regions):
+    for k, r in enumerate(_nonempty_list(doc, "regions", source)):
         where = f"{source}: regions[{k}]"
         rn = str(_get(r, "name", where))
         ang = _vec(_get(r, "rotation_xyz", where), 3, f"{where}.rotation_xyz")
@@ -247,9 +257,7 @@ def parse_scenario(doc: dict, source: str = "<dict>") -> Scenario:
         except ScenarioError as e:
             raise ScenarioError(f"{where}: {e}") from None
         regions.append(region)
-    names = [r.name for r in regions]
-    if len(set(names)) != len(names):
-        raise ScenarioError(f"{source}: region names must be unique, got {names}")
+    names = _unique([r.name for r in regions], "region", source)
     index = {n: k for k, n in enumerate(names)}
 
     def region_ref(x, where):
@@ -259,11 +267,8 @@ def parse_scenario(doc: dict, source: str = "<dict>") -> Scenario:
             raise ScenarioError(f"{where}: unknown region {x!r} (regions: {names})")
         return index[x]
 
-    raw_contacts = _get(doc, "contacts", source)
-    if not isinstance(raw_contacts, list) or not raw_contacts:
-        raise ScenarioError(f"{source}: contacts must be a non-empty list")
     contacts = []
-    for j, c in enumerate(raw_contacts):
+    for j, c in enumerate(_nonempty_list(doc, "contacts", source)):
         where = f"{source}: contacts[{j}]"
         cr = region_ref(_get(c, "region", where), f"{where}.region")
         pos = _vec(_get(c, "position", where), 3, f"{where}.position")
@@ -272,9 +277,7 @@ def parse_scenario(doc: dict, source: str = "<dict>") -> Scenario:
                 f"{where}: initial position {pos.tolist()} is not in region {names[cr]}"
             )
         contacts.append(Contact(str(_get(c, "name", where)), cr, pos))
-    cnames = [c.name for c in contacts]
-    if len(set(cnames)) != len(cnames):
-        raise ScenarioError(f"{source}: contact names must be unique, got {cnames}")
+    cnames = _unique([c.name for c in contacts], "contact", source)
     init = _get(doc, "initial", source)
     com0 = _vec(_get(init, "com", f"{source}: initial"), 3, f"{source}: initial.com")
     comd0 = _vec(
