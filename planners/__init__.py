@@ -65,7 +65,16 @@ _SOLVER_NAMES = {
 
 def __getattr__(name):
     if name in _SOLVER_NAMES:
-        value = getattr(importlib.import_module(f"{__name__}.{_SOLVER_NAMES[name]}"), name)
+        try:
+            module = importlib.import_module(f"{__name__}.{_SOLVER_NAMES[name]}")
+        except ModuleNotFoundError as e:
+            if e.name not in ("pyscipopt", "casadi"):
+                raise
+            raise ModuleNotFoundError(
+                f"jaxloco.planners.{name} needs {e.name}: pip install 'jaxloco[planner]'",
+                name=e.name,
+            ) from e
+        value = getattr(module, name)
         globals()[name] = value
         return value
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -600,11 +600,12 @@ def test_reading_and_verifying_plans_needs_no_solver(plan_file):
         "try:\n"
         "    pl.plan\n"
         "except ImportError as e:\n"
-        "    print('missing:', e.name)\n"
+        "    print(e.name, '|', e)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "missing: pyscipopt"
+    name, message = out.stdout.strip().split(" | ")
+    assert name == "pyscipopt" and "jaxloco[planner]" in message
 
 
 def test_cli_durations_from_a_plan(plan_file, tmp_path, capsys):
