@@ -194,7 +194,7 @@ env = gymnasium.make(envs.gym_id("AtlasBalance"), render_mode="rgb_array")
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message=".*infinity.*")
     check_env(env.unwrapped)
-frame = env.render()
+frame = env.unwrapped.render()
 print(json.dumps({"shape": list(frame.shape)}))
 """
     assert _run_headless(code, timeout=1800)["shape"] == [240, 320, 3]
