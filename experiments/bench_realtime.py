@@ -1,0 +1,239 @@
+"""Per-tick latency of the standing controller from a plain process (thesis Fig. 3-7).
+
+In one run, on the CPU, for the momentum-based standing controller (3.4.2-3.4.3) fed
+``(t, qpos, qvel)`` of a pushed standing run simulated by MuJoCo C:
+
+1. ``jitted``: the tick as an AOT-compiled JAX executable (``jax.jit(...).lower().compile()``),
+   called from Python with NumPy arrays (dispatch included);
+2. ``exported``: the same tick exported as StableHLO (:func:`jaxloco.control.export`) and
+   compiled by IREE (:class:`jaxloco.control.RealtimeTick`, llvm-cpu, local-sync),
+
+each free-running and pinned to one core (``os.sched_setaffinity``), with the machine's
+load average before and after each; then a 1 kHz loop of the exported tick for
+``--loop-s`` seconds (sleep to just before each deadline, busy-wait to it), counting the
+ticks that finished after their deadline. The ticks are timed on a recorded state sequence
+(the plant is not in the timed path).
+
+Usage::
+
+    .venv/bin/python experiments/bench_realtime.py --ticks 20000 --pin-cpu 1
+
+Writes ``experiments/results/bench_realtime/cpu.json`` (``jaxloco.results_path``) and the
+histogram PNG beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+
+import jax
+import numpy as np
+
+import jaxloco
+from jaxloco import robot as rb
+from jaxloco.commands._common import bounded_int, positive_float, write_json
+from jaxloco.control import RealtimeTick
+from jaxloco.control import export as ex
+from jaxloco.control.balance import StandingController
+from jaxloco.control.realtime import run_mujoco
+
+TARGETS = {"exported_p99_ms": 0.3, "exported_max_ms": 1.0, "p99_ratio": 3.0, "missed": 0}
+
+
+def _stats(ms: np.ndarray) -> dict:
+    return {
+        "ticks": int(ms.size),
+        "median_ms": float(np.median(ms)),
+        "mean_ms": float(np.mean(ms)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "p999_ms": float(np.percentile(ms, 99.9)),
+        "max_ms": float(np.max(ms)),
+    }
+
+
+def _timed(call, states, n: int) -> np.ndarray:
+    times = np.empty(n)
+    k = len(states["time"])
+    for i in range(n):
+        j = i % k
+        a = time.perf_counter()
+        call(states["time"][j], states["qpos"][j], states["qvel"][j])
+        times[i] = time.perf_counter() - a
+    return times * 1e3
+
+
+def _measure(name, call, states, n, pin):
+    before = os.getloadavg()
+    old = os.sched_getaffinity(0)
+    if pin is not None:
+        os.sched_setaffinity(0, {pin})
+    try:
+        _timed(call, states, min(200, n))  # warm caches
+        ms = _timed(call, states, n)
+    finally:
+        os.sched_setaffinity(0, old)
+    r = dict(_stats(ms), tick=name, pinned_cpu=pin, load_before=before, load_after=os.getloadavg())
+    edges = np.linspace(0.0, max(2.0, float(np.percentile(ms, 99.9)) * 1.2), 101)
+    r["histogram"] = {"edges_ms": edges.tolist(), "counts": np.histogram(ms, edges)[0].tolist()}
+    return r, ms
+
+
+def _loop(call, states, seconds: float, period: float, pin) -> dict:
+    """A fixed-rate loop: each tick must finish before its deadline (its period's end)."""
+    old = os.sched_getaffinity(0)
+    if pin is not None:
+        os.sched_setaffinity(0, {pin})
+    n = int(round(seconds / period))
+    late, lateness = 0, 0.0
+    k = len(states["time"])
+    try:
+        start = time.perf_counter() + 0.01
+        for i in range(n):
+            release = start + i * period
+            while True:  # sleep to 0.2 ms before the release, then spin
+                now = time.perf_counter()
+                if now >= release:
+                    break
+                if release - now > 2e-4:
+                    time.sleep(release - now - 2e-4)
+            j = i % k
+            call(states["time"][j], states["qpos"][j], states["qvel"][j])
+            over = time.perf_counter() - (release + period)
+            if over > 0:
+                late += 1
+                lateness = max(lateness, over)
+    finally:
+        os.sched_setaffinity(0, old)
+    return {
+        "rate_hz": 1.0 / period,
+        "seconds": seconds,
+        "ticks": n,
+        "missed_deadlines": late,
+        "worst_overrun_ms": lateness * 1e3,
+        "pinned_cpu": pin,
+    }
+
+
+def _plot(results, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
+    for ax, pinned in zip(axes, (False, True), strict=True):
+        for r in results:
+            if (r["pinned_cpu"] is not None) != pinned:
+                continue
+            h = r["histogram"]
+            e = np.asarray(h["edges_ms"])
+            label = f"{r['tick']} (p99 {r['p99_ms']:.3f} ms, max {r['max_ms']:.2f} ms)"
+            ax.stairs(np.maximum(h["counts"], 0.5), e, label=label)
+        ax.set_yscale("log")
+        ax.set_xlabel("tick time (ms)")
+        ax.set_title("pinned to one core" if pinned else "free-running")
+        ax.legend(fontsize=7)
+    axes[0].set_ylabel("ticks")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--ticks", type=bounded_int(100, 10_000_000), default=20000)
+    p.add_argument("--pin-cpu", type=bounded_int(0, 4095), default=None)
+    p.add_argument("--loop-s", type=positive_float(), default=10.0)
+    p.add_argument("--rate-hz", type=positive_float(), default=1000.0)
+    p.add_argument("--record-s", type=positive_float(), default=2.0, help="recorded run, s")
+    p.add_argument("--out", default=None, help="result JSON (default: results_path)")
+    args = p.parse_args(argv)
+    if args.pin_cpu is not None and args.pin_cpu not in os.sched_getaffinity(0):
+        p.error(f"--pin-cpu {args.pin_cpu}: not one of this process's CPUs")
+    pin = args.pin_cpu if args.pin_cpu is not None else min(os.sched_getaffinity(0))
+    out = args.out or jaxloco.results_path("bench_realtime", "cpu")
+
+    atlas = rb.load("atlas")
+    ctl = StandingController(atlas)
+    params = ctl.default_params()
+    q0 = np.asarray(atlas.keyframes["stand"], np.float32)
+    v0 = np.zeros(atlas.nv, np.float32)
+    cstate0 = ctl.init(params, ex.observe(np.float32(0), q0, v0))
+    jit = jax.jit(ex.tick_function(ctl, params))
+    t = time.perf_counter()
+    compiled = jit.lower(cstate0, np.float32(0), q0, v0).compile()
+    jit_compile_s = time.perf_counter() - t
+    state = [cstate0]
+
+    def jitted(t, q, v):
+        state[0], u = compiled(state[0], t, q, v)
+        return np.asarray(u)
+
+    states = run_mujoco(atlas, jitted, args.record_s, push_start=0.5, push_duration=0.1)
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        path = ex.export(ctl, params, (np.float32(0), q0, v0), os.path.join(tmp, "tick"))
+        export_s = time.perf_counter() - t
+        t = time.perf_counter()
+        tick = RealtimeTick(path)
+        iree_compile_s = time.perf_counter() - t
+
+    results = []
+    for pinned in (None, pin):
+        for name, call in (("jitted", jitted), ("exported", tick)):
+            state[0] = cstate0
+            tick.reset()
+            r, _ = _measure(name, call, states, args.ticks, pinned)
+            results.append(r)
+            print(
+                f"{name:9s} {'pinned' if pinned is not None else 'free':6s} "
+                f"median {r['median_ms']:.3f} p99 {r['p99_ms']:.3f} max {r['max_ms']:.3f} ms "
+                f"(load {r['load_before'][0]:.2f} -> {r['load_after'][0]:.2f})"
+            )
+    tick.reset()
+    load = os.getloadavg()
+    loop = dict(_loop(tick, states, args.loop_s, 1.0 / args.rate_hz, pin), load_before=load)
+    loop["load_after"] = os.getloadavg()
+    print(
+        f"{loop['rate_hz']:.0f} Hz loop, {loop['seconds']} s on CPU {pin}: "
+        f"{loop['missed_deadlines']} missed deadlines (worst overrun "
+        f"{loop['worst_overrun_ms']:.3f} ms)"
+    )
+    pinned = {r["tick"]: r for r in results if r["pinned_cpu"] is not None}
+    summary = {
+        "exported_p99_ms": pinned["exported"]["p99_ms"],
+        "exported_max_ms": pinned["exported"]["max_ms"],
+        "p99_ratio": pinned["jitted"]["p99_ms"] / pinned["exported"]["p99_ms"],
+        "missed": loop["missed_deadlines"],
+    }
+    doc = dict(
+        jaxloco.run_info(),
+        benchmark="bench_realtime",
+        controller="StandingController (condensed QP, projected Newton)",
+        cpu_count=os.cpu_count(),
+        ticks=args.ticks,
+        jit_compile_s=jit_compile_s,
+        export_s=export_s,
+        iree_compile_s=iree_compile_s,
+        latency=results,
+        loop=loop,
+        summary=summary,
+        targets=TARGETS,
+        meets_targets={
+            "exported_p99": summary["exported_p99_ms"] <= TARGETS["exported_p99_ms"],
+            "exported_max": summary["exported_max_ms"] <= TARGETS["exported_max_ms"],
+            "p99_ratio": summary["p99_ratio"] >= TARGETS["p99_ratio"],
+            "no_missed_deadline": summary["missed"] == 0,
+        },
+    )
+    os.makedirs(os.path.dirname(os.fspath(out)) or ".", exist_ok=True)
+    write_json(out, doc)
+    _plot(results, os.fspath(out)[: -len(".json")] + ".png")
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

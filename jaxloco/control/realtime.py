@@ -1,0 +1,312 @@
+"""A controller tick from a plain process: the exported StableHLO compiled ahead of time.
+
+:class:`RealtimeTick` loads an artifact folder of :func:`jaxloco.control.export.export`,
+compiles its StableHLO once with IREE (``iree-base-compiler``: target ``llvm-cpu`` with the
+host's CPU features) and runs it on IREE's single-threaded ``local-sync`` driver
+(``iree-base-runtime``): no thread pool, no asynchronous queue, the tick runs on the
+calling thread, which is what a real-time loop pinned to one core wants.
+
+Per call it copies the inputs into buffers allocated once (mapped host memory), invokes the
+one compiled function, and copies the command into a NumPy array allocated once; the
+controller state stays in IREE's buffers from one call to the next (the artifact's
+``state`` outputs are fed back as the next call's ``state`` inputs), so a call only
+allocates what IREE allocates for its outputs. See ``docs/realtime.md``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from jaxloco.control.export import load_init_state, read_manifest
+
+try:
+    import iree.compiler as _ireec
+    import iree.runtime as _ireert
+except ImportError:  # the optional extra ``realtime``
+    _ireec = _ireert = None
+
+DRIVER = "local-sync"
+TARGET = "llvm-cpu"
+
+
+def _require_iree():
+    if _ireec is None or _ireert is None:
+        raise ImportError(
+            "RealtimeTick needs IREE: pip install 'jaxloco[realtime]' "
+            "(iree-base-compiler, iree-base-runtime)"
+        )
+
+
+def compile_artifact(path, *, target_cpu: str = "host") -> bytes:
+    """The IREE VM flatbuffer of an artifact's StableHLO (llvm-cpu, ``target_cpu``).
+
+    Args:
+      path: an artifact folder of :func:`jaxloco.control.export.export`.
+      target_cpu: LLVM CPU name (``"host"``: this machine's CPU and features).
+    """
+    _require_iree()
+    path = Path(path)
+    manifest = read_manifest(path)
+    source = path / manifest["files"]["stablehlo"]
+    if not source.is_file():
+        raise ValueError(f"{str(path)!r}: the StableHLO module {source.name!r} is missing")
+    return _ireec.compile_file(
+        str(source),
+        target_backends=[TARGET],
+        input_type="stablehlo",
+        extra_args=[f"--iree-llvmcpu-target-cpu={target_cpu}"],
+    )
+
+
+def _element_type(dtype: np.dtype):
+    table = {
+        np.dtype(np.float32): _ireert.HalElementType.FLOAT_32,
+        np.dtype(np.float64): _ireert.HalElementType.FLOAT_64,
+        np.dtype(np.int32): _ireert.HalElementType.SINT_32,
+        np.dtype(np.int64): _ireert.HalElementType.SINT_64,
+        np.dtype(np.bool_): _ireert.HalElementType.BOOL_8,
+    }
+    if dtype not in table:
+        raise ValueError(f"unsupported dtype {dtype} in the artifact signature")
+    return table[dtype]
+
+
+class RealtimeTick:
+    """An exported controller tick compiled once, called with NumPy arrays.
+
+    The controller state is carried across calls inside the object (start:
+    the artifact's initial state; :meth:`reset` returns to it, :attr:`state` reads it,
+    :meth:`set_state` replaces it). A call takes the artifact's ``input`` arrays in their
+    recorded order (by default ``time, qpos, qvel``) and returns the command, or
+    ``(command, info)`` for an artifact exported ``with_info`` (``info`` a dict by leaf
+    name). The returned arrays are owned by the tick and overwritten by the next call:
+    copy them to keep them.
+
+    Args:
+      path: an artifact folder written by :func:`jaxloco.control.export.export`.
+      target_cpu: LLVM CPU to compile for (``"host"``: this machine).
+      vmfb: an already compiled module (:func:`compile_artifact`'s bytes) to skip compiling.
+
+    Raises:
+      ValueError: ``path`` is not an artifact folder, or its files do not match its
+        manifest.
+      ImportError: IREE is not installed.
+    """
+
+    def __init__(self, path, *, target_cpu: str = "host", vmfb: bytes | None = None):
+        _require_iree()
+        self.path = Path(path)
+        self.manifest = read_manifest(self.path)
+        specs_in, specs_out = self.manifest["inputs"], self.manifest["outputs"]
+        self._state_specs = [s for s in specs_in if s["role"] == "state"]
+        self._input_specs = [s for s in specs_in if s["role"] == "input"]
+        if specs_in[: len(self._state_specs)] != self._state_specs:
+            raise ValueError(f"{str(self.path)!r}: state inputs must come first")
+        if specs_out[: len(self._state_specs)] != self._state_specs:
+            raise ValueError(f"{str(self.path)!r}: state outputs must match state inputs")
+        self._init_state = load_init_state(self.path, self.manifest)
+        self.vmfb = compile_artifact(self.path, target_cpu=target_cpu) if vmfb is None else vmfb
+        self.vmfb_sha256 = hashlib.sha256(self.vmfb).hexdigest()
+
+        self._config = _ireert.Config(DRIVER)
+        self._device = self._config.device
+        instance = self._config.vm_instance
+        self._module = _ireert.VmModule.copy_buffer(instance, self.vmfb)
+        self._context = _ireert.VmContext(
+            instance, modules=[self._config.default_vm_modules[0], self._module]
+        )
+        self._function = self._module.lookup_function("main")
+        if self._function is None:
+            raise ValueError(f"{str(self.path)!r}: the compiled module has no 'main'")
+
+        self.input_names = tuple(s["name"] for s in self._input_specs)
+        self._in_shapes = [tuple(s["shape"]) for s in self._input_specs]
+        self._in_dtypes = [np.dtype(s["dtype"]) for s in self._input_specs]
+        # One buffer per input for the object's lifetime, and a NumPy view of its memory.
+        self._in_views, self._in_refs, self._in_maps = [], [], []
+        for shape, dtype in zip(self._in_shapes, self._in_dtypes, strict=True):
+            view, mapped, array = self._host_visible(np.zeros(shape, dtype))
+            self._in_views.append(array)
+            self._in_maps.append(mapped)
+            self._in_refs.append(view.ref)
+        self._n_state = len(self._state_specs)
+        self._n_out = len(specs_out)
+        self._out_specs = specs_out
+        self._outputs = [np.zeros(s["shape"], np.dtype(s["dtype"])) for s in specs_out]
+        self._command_index = next(i for i, s in enumerate(specs_out) if s["role"] == "command")
+        self._info_index = [i for i, s in enumerate(specs_out) if s["role"] == "info"]
+        self._with_info = bool(self._info_index)
+        self._info = {specs_out[i]["name"]: self._outputs[i] for i in self._info_index}
+        self._state_refs: list = []
+        self.reset()
+
+    def _host_visible(self, array: np.ndarray):
+        view = self._device.allocator.allocate_buffer_copy(
+            memory_type=_ireert.MemoryType.DEVICE_LOCAL | _ireert.MemoryType.HOST_VISIBLE,
+            allowed_usage=_ireert.BufferUsage.DEFAULT | _ireert.BufferUsage.MAPPING,
+            device=self._device,
+            buffer=np.ascontiguousarray(array),
+            element_type=_element_type(array.dtype),
+        )
+        mapped = view.map()
+        return view, mapped, mapped.asarray(array.shape, array.dtype)
+
+    # --- state ------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Return the controller state to the artifact's initial state."""
+        self.set_state(self._init_state)
+
+    def set_state(self, leaves) -> None:
+        """Replace the carried controller state (leaves in the manifest's ``state`` order)."""
+        leaves = list(leaves)
+        if len(leaves) != self._n_state:
+            raise ValueError(f"expected {self._n_state} state arrays; got {len(leaves)}")
+        refs = []
+        for spec, leaf in zip(self._state_specs, leaves, strict=True):
+            a = self._checked(spec, leaf)
+            refs.append(self._host_visible(a)[0].ref)
+        self._state_refs = refs
+
+    @property
+    def state(self) -> list[np.ndarray]:
+        """Copies of the carried controller state leaves."""
+        out = []
+        for spec, ref in zip(self._state_specs, self._state_refs, strict=True):
+            view = ref.deref(_ireert.HalBufferView)
+            out.append(np.array(view.map().asarray(spec["shape"], np.dtype(spec["dtype"]))))
+        return out
+
+    # --- calls ------------------------------------------------------------------------
+
+    @staticmethod
+    def _checked(spec: dict, x) -> np.ndarray:
+        shape, dtype = tuple(spec["shape"]), np.dtype(spec["dtype"])
+        if isinstance(x, (float, int)) and not isinstance(x, bool) and shape == ():
+            return np.asarray(x, dtype)
+        a = np.asarray(x)
+        if a.shape != shape or a.dtype != dtype:
+            raise ValueError(
+                f"{spec['name']}: expected shape {shape} dtype {dtype}; "
+                f"got shape {a.shape} dtype {a.dtype}"
+            )
+        return a
+
+    def __call__(self, *inputs):
+        """One tick: the command for the given inputs (and the state advances).
+
+        Args:
+          *inputs: the artifact's inputs in order (:attr:`input_names`), NumPy arrays of
+            the recorded shapes and dtypes (a Python number for a scalar input).
+
+        Returns:
+          The command array, or ``(command, info)`` for an artifact exported with info.
+
+        Raises:
+          ValueError: wrong number, shape or dtype of inputs (nothing is run).
+        """
+        if len(inputs) != len(self._in_views):
+            raise ValueError(
+                f"expected {len(self._in_views)} inputs {self.input_names}; got {len(inputs)}"
+            )
+        for spec, shape, dtype, x in zip(
+            self._input_specs, self._in_shapes, self._in_dtypes, inputs, strict=True
+        ):
+            if type(x) is not np.ndarray or x.shape != shape or x.dtype != dtype:
+                self._checked(spec, x)
+        for dst, x in zip(self._in_views, inputs, strict=True):
+            dst[...] = x
+        args = _ireert.VmVariantList(self._n_state + len(self._in_refs))
+        for ref in self._state_refs:
+            args.push_ref(ref)
+        for ref in self._in_refs:
+            args.push_ref(ref)
+        rets = _ireert.VmVariantList(self._n_out)
+        self._context.invoke(self._function, args, rets)
+        self._state_refs = [rets.get_as_ref(i) for i in range(self._n_state)]
+        return self._read(rets)
+
+    def _read(self, rets):
+        i = self._command_index
+        self._copy_out(rets, i)
+        if not self._with_info:
+            return self._outputs[i]
+        for j in self._info_index:
+            self._copy_out(rets, j)
+        return self._outputs[i], self._info
+
+    def _copy_out(self, rets, i: int) -> None:
+        out = self._outputs[i]
+        view = rets.get_as_object(i, _ireert.HalBufferView)
+        np.copyto(out, view.map().asarray(out.shape, out.dtype))
+
+    def __repr__(self) -> str:
+        return (
+            f"RealtimeTick({str(self.path)!r}, controller={self.manifest.get('controller')!r}, "
+            f"inputs={self.input_names})"
+        )
+
+
+def run_mujoco(
+    robot,
+    control: Callable,
+    duration: float,
+    *,
+    push_force=(150.0, 0.0, 0.0),
+    push_start: float = 1.0,
+    push_duration: float = 0.1,
+    q0=None,
+) -> dict:
+    """A host-side closed loop on MuJoCo C: ``mj_step`` at the model's timestep.
+
+    Each period, ``control(time, qpos, qvel)`` (float32 arrays of the measured state)
+    returns the actuator torques applied over the period; a world-frame force
+    ``push_force`` (N) acts on the pelvis during ``[push_start, push_start +
+    push_duration)`` s.
+
+    Args:
+      robot: a :class:`jaxloco.robot.Robot` (its ``mj_model`` is stepped).
+      control: ``(time (), qpos (nq,), qvel (nv,)) -> ctrl (nu,)``.
+      duration: simulated seconds (> 0).
+      push_force, push_start, push_duration: the pelvis push.
+      q0: initial ``qpos`` (default: the ``stand`` keyframe).
+
+    Returns:
+      ``{"time": (T,), "qpos": (T, nq), "qvel": (T, nv), "ctrl": (T, nu)}``: the state
+      each command was computed from and the command.
+    """
+    if not (np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be finite and > 0; got {duration}")
+    force = np.asarray(push_force, float)
+    if force.shape != (3,) or not np.all(np.isfinite(force)):
+        raise ValueError(f"push_force must be 3 finite numbers; got {push_force!r}")
+    m = robot.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = robot.keyframes["stand"] if q0 is None else q0
+    mujoco.mj_forward(m, d)
+    pelvis = int(m.site_bodyid[robot.site_id("pelvis")])
+    n = int(round(duration / m.opt.timestep))
+    out = {
+        "time": np.zeros(n, np.float32),
+        "qpos": np.zeros((n, m.nq), np.float32),
+        "qvel": np.zeros((n, m.nv), np.float32),
+        "ctrl": np.zeros((n, m.nu), np.float32),
+    }
+    for k in range(n):
+        t = np.float32(d.time)
+        qpos, qvel = d.qpos.astype(np.float32), d.qvel.astype(np.float32)
+        ctrl = np.asarray(control(t, qpos, qvel))
+        out["time"][k], out["qpos"][k], out["qvel"][k], out["ctrl"][k] = t, qpos, qvel, ctrl
+        on = push_start <= d.time < push_start + push_duration
+        d.xfrc_applied[pelvis, :3] = force if on else 0.0
+        d.ctrl[:] = ctrl
+        mujoco.mj_step(m, d)
+    return out
+
+
+__all__ = ["RealtimeTick", "compile_artifact", "run_mujoco"]
