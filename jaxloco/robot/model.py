@@ -14,6 +14,7 @@ Conventions (MuJoCo's, used by every function in ``jaxloco.robot``):
 
 from __future__ import annotations
 
+import copy
 import functools
 
 import jax
@@ -188,8 +189,6 @@ def mj_model_with_options(mj_model: mujoco.MjModel, **options) -> mujoco.MjModel
     """A copy of ``mj_model`` with ``mjOption`` fields changed (``iterations=1``,
     ``solver=...``) and features switched on or off (``eulerdamp``, ``limit``,
     ``actuation``: bool). Unknown option names raise ValueError."""
-    import copy
-
     mj = copy.deepcopy(mj_model)
     for key, value in options.items():
         if key in _FLAG_OPTIONS:

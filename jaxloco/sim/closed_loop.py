@@ -78,7 +78,7 @@ def make_simulator(
     """
     steps, log_every = _check_steps(steps, log_every)
     plant = robot_plant(robot, impl, share_data=share_data)
-    monitor = atlas_monitor(controller, robot, steps, log_every)
+    monitor = atlas_monitor(controller, steps, log_every)
     duration = steps * float(robot.mj_model.opt.timestep)
     run = rollout.batched(
         plant, controller, monitor, duration, param_axes=param_axes, n_steps=steps
@@ -154,7 +154,7 @@ def simulate(
         raise ValueError(
             f"initial_data must carry a batch axis, qpos (B, nq); got {initial_data.qpos.shape}"
         )
-    if (type(initial_data._impl).__name__ == "DataWarp") != (impl == "warp"):
+    if (initial_data.impl == mjx.Impl.WARP) != (impl == "warp"):
         raise ValueError(
             f"initial_data does not match impl={impl!r}: build it with "
             "initial_data(robot, B, model=sim_model(robot, impl))"

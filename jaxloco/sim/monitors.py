@@ -8,7 +8,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxloco import robot as rb
 from jaxloco import rollout
 from jaxloco.control.obs import RobotObs
 
@@ -105,13 +104,12 @@ def _log_entry(obs: RobotObs, info) -> SimLog:
     )
 
 
-def atlas_monitor(controller, robot: rb.Robot, steps: int, log_every: int = 0) -> rollout.Monitor:
+def atlas_monitor(controller, steps: int, log_every: int = 0) -> rollout.Monitor:
     """The :class:`SimSummary` (and, with ``log_every``, :class:`SimLog`) monitor.
 
     Args:
       controller: the controller (its ``info`` structure sizes the log buffers; it is
         evaluated abstractly, never run).
-      robot: the robot.
       steps: ticks of the run.
       log_every: record a log entry after every this many ticks (0: none).
 
@@ -154,5 +152,4 @@ def atlas_monitor(controller, robot: rb.Robot, steps: int, log_every: int = 0) -
         del params, obs, t, duration
         return {k: v for k, v in carry.items() if k != "tick"}
 
-    del robot
     return rollout.Monitor(init, update, stopped, finalize)
