@@ -17,6 +17,7 @@ import copy
 import dataclasses
 import math
 import os
+from typing import ClassVar
 
 from ._gl import select_offscreen_gl
 
@@ -117,6 +118,8 @@ class AtlasBalance(Env):
 
     Config = AtlasBalanceConfig
     render_modes = ("rgb_array",)
+    #: The PD law's gains may vary per world (domain randomisation, ``with_params``).
+    randomizable: ClassVar[tuple[str, ...]] = ("action_scale", "pd_saturation_angle", "kd_ratio")
 
     def __init__(self, config=None, **overrides):
         super().__init__(config, **overrides)
@@ -206,11 +209,18 @@ class AtlasBalance(Env):
         W_R_B = self._rotation(d.qpos[3:7])
         return jnp.arccos(jnp.clip(W_R_B[2, 2], -1.0, 1.0))
 
-    def _torque(self, d: mjx.Data, action: jax.Array) -> jax.Array:
+    def _gains(self) -> tuple:
+        """``(action_scale, kp, kd)`` of the PD law from the (possibly traced) config."""
+        c = self.config
+        kp = self._effort / c.pd_saturation_angle
+        return c.action_scale, kp, c.kd_ratio * kp
+
+    def _torque(self, d: mjx.Data, action: jax.Array, gains=None) -> jax.Array:
         if self.config.control == "torque":
             return action * self._effort
-        q_target = self._q0[7:] + self.config.action_scale * action
-        tau = self._kp * (q_target - d.qpos[7:]) - self._kd * d.qvel[6:]
+        scale, kp, kd = self._gains() if gains is None else gains
+        q_target = self._q0[7:] + scale * action
+        tau = kp * (q_target - d.qpos[7:]) - kd * d.qvel[6:]
         return jnp.clip(tau, -self._effort, self._effort)
 
     def _model_for(self, params, model):
@@ -225,14 +235,15 @@ class AtlasBalance(Env):
         ``action`` and, while the push lasts, its force on the pelvis.
 
         Args:
-          push: ``(push_time [s], push_force (3,) [N])`` of the episode.
+          push: ``(push_time [s], push_force (3,) [N], gains)`` of the episode, ``gains`` the
+            PD law's ``(action_scale, kp, kd)``.
           d: the MJX data at the physics step's start.
           action: the normalised action ``(nu,)``.
         """
-        t_push, f_push = push
+        t_push, f_push, gains = push
         force = jnp.where(self._pushing(d, t_push), f_push, 0.0)
         xfrc = jnp.zeros_like(d.xfrc_applied).at[self._pelvis, :3].set(force)
-        return d.replace(ctrl=self._torque(d, action), xfrc_applied=xfrc)
+        return d.replace(ctrl=self._torque(d, action, gains), xfrc_applied=xfrc)
 
     # ---------------------------------------------------------------- API
     def reset(self, rng: jax.Array) -> State:
@@ -281,10 +292,13 @@ class AtlasBalance(Env):
         t_push, f_push = state.info["push_time"], state.info["push_force"]
 
         count = jnp.zeros((), jnp.int32)
+        # The plant's command writer belongs to the env it was built for: this env's (possibly
+        # randomised) gains reach it as plant parameters.
+        plant_params = (t_push, f_push, self._gains())
 
         def physics(d, _):
             pushing = self._pushing(d, t_push)
-            d, _ = self._plant.step((t_push, f_push), (d, count), action, None, None)
+            d, _ = self._plant.step(plant_params, (d, count), action, None, None)
             return d, pushing
 
         d, pushing = jax.lax.scan(physics, d0, None, length=self._n_frames)

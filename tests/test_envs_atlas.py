@@ -222,3 +222,34 @@ except RuntimeError as e:
 """
     got = _run_headless(code, timeout=600)
     assert got["error"] is not None and "MUJOCO_GL=egl" in got["error"]
+
+
+def test_atlas_pd_gains_vary_per_world():
+    """Randomised PD gains reach the torques the MJX plant applies, world by world, as an env
+    built with those gains computes them (no MJX step: the command writer only)."""
+    from mujoco import mjx
+
+    env = AtlasBalance()
+    mj = env.robot.mj_model
+    d = mujoco.MjData(mj)
+    d.qpos[:] = env.robot.keyframes["stand"]
+    d.qpos[7:] += 0.05
+    d.qvel[6:] = 0.3
+    mujoco.mj_forward(mj, d)
+    data = mjx.put_data(mj, d)
+    action = jnp.linspace(-0.5, 0.5, env.action_size)
+    kd_ratio = jnp.array([0.02, 0.05, 0.1])
+    angle = jnp.array([0.4, 0.5, 0.8])
+
+    def ctrl(kd, a):
+        world = env.with_params(kd_ratio=kd, pd_saturation_angle=a)
+        push = (jnp.asarray(10.0), jnp.zeros(3), world._gains())
+        return env.apply_action(push, data, action).ctrl
+
+    got = np.asarray(jax.jit(jax.vmap(ctrl))(kd_ratio, angle))
+    for i in range(3):
+        ref = AtlasBalance(kd_ratio=float(kd_ratio[i]), pd_saturation_angle=float(angle[i]))
+        np.testing.assert_allclose(got[i], np.asarray(ref._torque(data, action)), rtol=1e-5)
+    assert not np.allclose(got[0], got[1]) and not np.allclose(got[1], got[2])
+    with pytest.raises(ValueError, match="cannot randomise"):
+        env.with_params(dt=jnp.ones(3))
