@@ -1,4 +1,4 @@
-"""Benchmark (issue 9): capturability-sweep and closed-loop Atlas throughput over k devices.
+"""Benchmark: capturability-sweep and closed-loop Atlas throughput over k devices.
 
 For every k in (1, 2, 4, 8) that the machine has (the first k of ``jax.local_devices()``):
 
@@ -39,11 +39,13 @@ On CPU, run with forced host devices and ``--quick`` (tiny sizes)::
 
     XLA_FLAGS=--xla_force_host_platform_device_count=4 JAX_PLATFORMS=cpu \\
         .venv/bin/python experiments/bench_multigpu.py --quick \\
-        --out experiments/results/bench_multigpu_cpu.json
+        --out experiments/results/bench_multigpu/cpu.json
 
 On a multi-GPU machine::
 
-    .venv/bin/python experiments/bench_multigpu.py --out experiments/results/bench_multigpu.json
+    .venv/bin/python experiments/bench_multigpu.py
+
+(default output: ``experiments/results/bench_multigpu/<device>.json``).
 
 Writes the JSON (after every stage) and a PNG (rollouts/s and efficiency vs k) next to it.
 """
@@ -51,8 +53,6 @@ Writes the JSON (after every stage) and a PNG (rollouts/s and efficiency vs k) n
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import sys
 import time
 import traceback
@@ -62,9 +62,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloco import rollout, sweeps
-
-ROOT = Path(__file__).resolve().parents[1]
+from jaxloco import results_path, rollout, run_info, sweeps
+from jaxloco.commands._common import write_json
 
 KS = (1, 2, 4, 8)
 DURATION = 3.0
@@ -356,7 +355,7 @@ def _plot(result: dict, path: Path) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", type=Path, default=ROOT / "experiments/results/bench_multigpu.json")
+    p.add_argument("--out", type=Path, default=None, help="result JSON (default: results_path)")
     p.add_argument("--quick", action="store_true", help="small sizes (CPU: tiny)")
     p.add_argument("--jax-rollouts", type=int, default=None)
     p.add_argument("--mjx-rollouts", type=int, default=None)
@@ -384,25 +383,23 @@ def main(argv=None) -> int:
         ks = [1, *ks]
     dev = jax.local_devices()[0]
     result = {
-        "benchmark": "sweep and closed-loop throughput over k devices (issue 9)",
-        "backend": jax.default_backend(),
-        "device": rollout.device_description(),
+        **run_info(),
+        "benchmark": "sweep and closed-loop throughput over k devices",
+        "device_description": rollout.device_description(),
         "device_kind": getattr(dev, "device_kind", str(dev)),
-        "n_devices": n_dev,
         "ks": ks,
-        "host": platform.processor() or platform.machine(),
-        "jax": jax.__version__,
         "quick": args.quick,
         "dtype": "float32",
         "seed": SEED,
         "float_tolerance": {"rtol": FLOAT_RTOL, "atol": FLOAT_ATOL, "event_atol_s": EVENT_ATOL_S},
         "check_rows": CHECK_ROWS,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    png = args.out.with_suffix(".png")
+    out = args.out or results_path("bench_multigpu")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    png = out.with_suffix(".png")
 
     def save():
-        args.out.write_text(json.dumps(result, indent=2, default=float) + "\n")
+        write_json(out, result)
         try:
             _plot(result, png)
             result["plot"] = png.name

@@ -12,17 +12,18 @@ classification against (4.5)/(4.7), Parquet output), without the plot.
   horizon, so it runs a shorter horizon (``--mjx-duration``, default 0.3 s = 300 steps) and
   reports rollouts/s for the 3 s horizon as steps/s / 3000.
 
-Targets (issue 3, one H100): pure-JAX >= 1e6 rollouts/s; MJX >= 5e7 steps/s; a complete
+Targets (one H100): pure-JAX >= 1e6 rollouts/s; MJX >= 5e7 steps/s; a complete
 1e7-rollout pure-JAX sweep in < 10 s.
 
-Usage: python experiments/bench_sweep.py --out experiments/results/bench_sweep.json [--quick]
+Usage: python experiments/bench_sweep.py [--out FILE] [--quick] (default
+``experiments/results/bench_sweep/<device>.json``; ``--agreement-out`` likewise
+``bench_sweep_agreement/<device>.json``)
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import platform
 import shutil
 import tempfile
 import time
@@ -30,7 +31,8 @@ from pathlib import Path
 
 import jax
 
-from jaxloco import rollout, sweeps
+from jaxloco import results_path, rollout, run_info, sweeps
+from jaxloco.commands._common import write_json
 
 DURATION = 3.0
 TARGETS = {
@@ -152,8 +154,8 @@ def agreement_table(out: Path, n_jax: int, n_mjx: int, n_lip_mjx: int) -> dict:
                 s = sweeps.sweep_lip(tmp / f"l_{backend}_{steps}", steps=steps, backend=backend,
                               samples=n, sampler="sobol", progress=False, plot=False)  # fmt: skip
                 rows.append({"model": "lip", "steps": steps, **_brief(s)})
-    doc = {"device": rollout.device_description(), "rows": rows}
-    out.write_text(json.dumps(doc, indent=2) + "\n")
+    doc = {**run_info(), "device_description": rollout.device_description(), "rows": rows}
+    write_json(out, doc)
     for r in rows:
         print(json.dumps(r))
     return doc
@@ -201,7 +203,7 @@ def _plot(path: Path, rows: dict, device: str) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="experiments/results/bench_sweep.json")
+    p.add_argument("--out", default=None, help="result JSON (default: results_path)")
     p.add_argument("--quick", action="store_true", help="fewer, smaller batches")
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--mjx-duration", type=float, default=0.3, help="MJX horizon [s]")
@@ -210,8 +212,11 @@ def main(argv=None) -> int:
     p.add_argument("--e2e-samples", type=int, default=None, help="0 skips the full sweep")
     p.add_argument(
         "--agreement-out",
+        nargs="?",
+        const="",
         default=None,
-        help="instead: write the agreement table of all sweep kinds to this JSON",
+        help="instead: write the agreement table of all sweep kinds to this JSON "
+        "(no value: results_path)",
     )
     p.add_argument(
         "--agreement-samples",
@@ -221,8 +226,9 @@ def main(argv=None) -> int:
         metavar=("JAX", "MJX_VHIP", "MJX_LIP"),
     )
     args = p.parse_args(argv)
-    if args.agreement_out:
-        agreement_table(Path(args.agreement_out), *args.agreement_samples)
+    if args.agreement_out is not None:
+        out = Path(args.agreement_out or results_path("bench_sweep_agreement"))
+        agreement_table(out, *args.agreement_samples)
         return 0
 
     backend = jax.default_backend()
@@ -268,17 +274,13 @@ def main(argv=None) -> int:
     }
     if e2e is not None and e2e["samples"] >= 10_000_000:
         met["sweep_1e7_wall_s"] = e2e["second_run"]["wall_s"] < TARGETS["sweep_1e7_wall_s"]
-    out = Path(args.out)
+    out = Path(args.out or results_path("bench_sweep"))
     out.parent.mkdir(parents=True, exist_ok=True)
     png = out.with_suffix(".png")
     result = {
+        **run_info(),
         "benchmark": "VHIP capturability-sweep throughput (jaxloco.rollout engine), float32",
-        "backend": backend,
-        "device": device,
-        "device_kind": getattr(jax.devices()[0], "device_kind", str(jax.devices()[0])),
-        "n_devices": mesh.size,
-        "host": platform.node(),
-        "jax": jax.__version__,
+        "device_description": device,
         "quick": args.quick,
         "controller": "clipped (4.22)",
         "horizon_s": DURATION,
@@ -293,7 +295,7 @@ def main(argv=None) -> int:
         "total_s": time.perf_counter() - t_all,
         "plot": png.name,
     }
-    out.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(out, result)
     _plot(png, rows, device)
     print(json.dumps({"summary": summary, "targets_met_here": met}, indent=2))
     return 0

@@ -7,9 +7,10 @@ then the greedy strategy of ``jaxloco.lip.simulate_stepping``) and coloured by t
 number of steps the simulation needed to capture. Right: the capturability margins d_N,
 closed form versus the largest simulated capturable ICP distance.
 
-Writes ``<out>/lip_capture_regions.json`` and ``.png``. Usage::
+Writes ``experiments/results/lip_capture_regions/<device>.json`` (or ``--out``) and the PNG
+next to it. Usage::
 
-    .venv/bin/python experiments/lip_capture_regions.py [--out experiments/results] [--quick]
+    .venv/bin/python experiments/lip_capture_regions.py [--out FILE] [--quick]
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxloco import lip
+from jaxloco import lip, results_path, run_info
+from jaxloco.commands._common import write_json
 
 Z0, G = 1.0, 9.81
 R_FOOT, L_MAX, DT_STEP = 0.1, 0.6, 0.3
@@ -104,12 +106,12 @@ def _simulated_radii(omega, n_rho):
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="experiments/results")
+    ap.add_argument("--out", default=None, help="result JSON (default: results_path)")
     ap.add_argument("--quick", action="store_true", help="smaller grids")
     ap.add_argument("--states", type=int, default=None, help="random states for agreement")
     args = ap.parse_args()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(args.out or results_path("lip_capture_regions"))
+    out.parent.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_enable_x64", True)  # a script of its own: float64 throughout
 
     omega = float(lip.natural_frequency(Z0, G))
@@ -138,8 +140,7 @@ def main() -> int:
     d_sim, d_res = _simulated_radii(omega, 1401 if args.quick else 7001)
 
     summary = {
-        "backend": jax.default_backend(),
-        "device": str(jax.devices()[0]),
+        **run_info(),
         "dtype": "float64",
         "params": {
             "z0_m": Z0,
@@ -165,8 +166,8 @@ def main() -> int:
         "foothold_seconds": t_grid,
         "margin_m": MARGIN,
     }
-    (out / "lip_capture_regions.json").write_text(json.dumps(summary, indent=2))
-    _plot(out / "lip_capture_regions.png", ax_, n_cf, n_sim, q, d, d_sim, omega)
+    write_json(out, summary)
+    _plot(out.with_suffix(".png"), ax_, n_cf, n_sim, q, d, d_sim, omega)
     print(
         json.dumps(
             {

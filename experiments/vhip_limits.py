@@ -19,7 +19,8 @@ form ((4.5)&(4.7) or (4.25)) and relative to the limit-free simulation over the 
 (which differs from the closed form only where the horizon is too short for the very high
 CoM arcs of large ``-cd_x / c_x``), plus maps of the surviving region.
 
-Usage: python experiments/vhip_limits.py [--out experiments/results/vhip_limits.json] [--quick]
+Usage: python experiments/vhip_limits.py [--out FILE] [--quick] (default
+``experiments/results/vhip_limits/<device>.json``)
 """
 
 from __future__ import annotations
@@ -29,11 +30,11 @@ import json
 import time
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloco import rollout, sweeps, vhip
+from jaxloco import results_path, rollout, run_info, sweeps, vhip
+from jaxloco.commands._common import write_json
 
 Z_F, G = 1.0, vhip.G
 FORCES = [np.inf, 10.0, 5.0, 3.0, 2.0, 1.5, 1.25]  # max leg force [m g]
@@ -76,7 +77,7 @@ def _interval(cdx, balanced_col):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="experiments/results/vhip_limits.json")
+    ap.add_argument("--out", default=None, help="result JSON (default: results_path)")
     ap.add_argument("--quick", action="store_true", help="coarser grid")
     ap.add_argument("--grid", type=int, default=None, help="points per axis (default 64)")
     ap.add_argument("--duration", type=float, default=5.0, help="horizon [s]")
@@ -155,14 +156,14 @@ def main(argv=None) -> int:
             "survival_table_rows_force_cols_length": table.tolist(),
         }
 
-    out = Path(args.out)
+    out = Path(args.out or results_path("vhip_limits"))
     out.parent.mkdir(parents=True, exist_ok=True)
     png = out.with_suffix(".png")
     _plot(png, results, states, n, combos, summary)
     doc = {
+        **run_info(),
         "study": "VHIP region of attraction under max leg force / max leg length (thesis 4.7)",
-        "backend": jax.default_backend(),
-        "device": rollout.device_description(),
+        "device_description": rollout.device_description(),
         "slice": {"c_z": Z_F, "cd_z": 0.0, "c_x": C_X, "cd_x": CD_X, "grid": [n, n]},
         "z_f": Z_F,
         "g": G,
@@ -175,7 +176,7 @@ def main(argv=None) -> int:
         "rows": rows,
         "plot": png.name,
     }
-    out.write_text(json.dumps(doc, indent=2) + "\n")
+    write_json(out, doc)
     print(json.dumps(summary, indent=1))
     return 0
 

@@ -142,10 +142,13 @@ def _assert_same_datasets(dir_a, dir_b) -> dict:
 
 
 def test_only_process_zero_reports(runs):
+    """stdout: the summary line on process 0, nothing on process 1. gloo's connection
+    messages (native, written from several threads at once) go to stderr."""
     _, logs = runs
-    assert "vhip sweep: 2000 samples on cpu: 4 x cpu" in logs["p0"][1]
-    own = [ln for ln in logs["p1"][1].splitlines() if ln.strip() and not ln.startswith("[Gloo]")]
-    assert own == []  # gloo's own connection messages aside
+    lines = logs["p0"][1].splitlines()
+    assert len(lines) == 1 and lines[0].startswith("vhip sweep: 2000 samples on cpu: 4 x cpu")
+    assert logs["p1"][1] == ""
+    assert "[Gloo]" in logs["p0"][2] + logs["p1"][2]
 
 
 def test_two_process_dataset_equals_single_process_dataset(runs):

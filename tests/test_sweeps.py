@@ -16,7 +16,7 @@ from scipy.stats import qmc
 from jaxloco import cli, rollout, sweeps, vhip
 from jaxloco.sweeps import store as io
 
-AGREEMENT_MIN = 0.999  # off-boundary agreement target of the issue
+AGREEMENT_MIN = 0.999  # off-boundary agreement the sweeps must reach
 N_VHIP = 10_000
 CHUNK = 2_500  # every VHIP jax sweep here uses this chunk: one compiled program for all
 N_LIP = 4_000
@@ -426,3 +426,22 @@ def test_engine_vhip_monitor_undecided_matches_its_definition():
     # inside (4.5)&(4.7) but not settled after 0.5 s; outside: falls; at rest: balanced
     np.testing.assert_array_equal(o["undecided"], [True, False, False])
     np.testing.assert_array_equal(o["fell"] | o["balanced"], [False, True, True])
+
+
+def test_chunk_programs_build_their_plant_outside_any_trace():
+    """An MJX plant first built while a shard_map traces would keep arrays typed for that
+    mesh, and a program for another device count would fail: the chunk builds it at once."""
+    sweeps.vhip_mjx_plant.cache_clear()
+    sweeps.lip_mjx_plant.cache_clear()
+    sweeps.vhip_chunk_fn("mjx", 1e-3, 1, 0.1, (True, False, True, False), 0.01)
+    sweeps.lip_chunk_fn("mjx", 1, 2e-3, 1, 0.5, (True, True), 0.01)
+    assert sweeps.vhip_mjx_plant.cache_info().currsize == 1
+    assert sweeps.lip_mjx_plant.cache_info().currsize == 1
+
+
+def test_read_outcomes_of_a_folder_that_is_not_a_sweep(tmp_path):
+    with pytest.raises(ValueError, match="not a sweep folder"):
+        sweeps.read_outcomes(tmp_path)
+    (tmp_path / "manifest.json").write_text('{"version": 0}')
+    with pytest.raises(ValueError, match="manifest version 0"):
+        sweeps.read_outcomes(tmp_path)

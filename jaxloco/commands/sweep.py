@@ -41,7 +41,12 @@ def _add_common(p: argparse.ArgumentParser, default_box: str) -> None:
     p.add_argument("--out", required=True, help="result folder (resumed if it exists)")
     p.add_argument("--sampler", choices=sweeps.SAMPLERS, default="uniform", help="sampler")
     p.add_argument("--seed", type=bounded_int(0, 2**32 - 1), default=0, help="sampler seed")
-    p.add_argument("--box", default=None, help=f"box/slice spec (default {default_box!r})")
+    p.add_argument(
+        "--box",
+        default=default_box,
+        help="box/slice spec, name=lo:hi or name=value per coordinate (items given replace "
+        "the default's)",
+    )
     p.add_argument(
         "--margin",
         type=finite_float(0.0),
@@ -52,19 +57,20 @@ def _add_common(p: argparse.ArgumentParser, default_box: str) -> None:
         "--dt",
         type=positive_float(sweeps.MAX_DT),
         default=None,
-        help="jax: fictitious step (0.01); mjx: physics timestep (VHIP 1e-3, LIP 2e-3) [s]",
+        help="integration step [s]; unset: jax 0.01 (fictitious time), mjx 1e-3 (VHIP) or "
+        "2e-3 (LIP)",
     )
     p.add_argument(
         "--substeps",
         type=bounded_int(1, MAX_SUBSTEPS),
         default=None,
-        help="mjx physics steps per control step (1)",
+        help="mjx physics steps per control step; unset: 1",
     )
     p.add_argument(
         "--chunk-size",
         type=bounded_int(1, sweeps.MAX_SAMPLES),
         default=None,
-        help="worlds per chunk (default: measured from device memory)",
+        help="worlds per chunk; unset: measured from device memory",
     )
     p.add_argument("--overwrite", action="store_true", help="discard an existing sweep in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

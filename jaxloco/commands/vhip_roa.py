@@ -57,7 +57,7 @@ def _trajectories(z_f, g, duration=3.0):
 
 
 def _plot_traj(ax_path, ax_force, result, labels, g):
-    t, x, u = (np.asarray(a) for a in result.trajectory)
+    t, x, u = (np.asarray(a) for a in result.trajectory[:3])
     for i, lab in enumerate(labels):
         ax_path.plot(x[i, :, 0], x[i, :, 1], label=lab)
         force = u[i] * np.hypot(x[i, :, 0], x[i, :, 1]) / g

@@ -11,6 +11,7 @@ the CoP on the ICP once the ICP is inside the disc (the CoM then comes to rest).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from typing import NamedTuple
@@ -183,7 +184,8 @@ def lip_duration(n_steps: int, dt_step: float, settle: float) -> float:
     return n_steps * dt_step + settle
 
 
-class LipChunk(NamedTuple):
+@dataclasses.dataclass(frozen=True)
+class LipChunk:
     """The chunk program of a LIP sweep: ``(LipParams, x0 (C, 2) = (c_x, cd_x)) -> dict`` with
     ``balanced``, ``closed_form``, ``near_boundary`` and back-end outcomes (a value object,
     like :class:`jaxloco.sweeps.VhipChunk`).
@@ -201,6 +203,11 @@ class LipChunk(NamedTuple):
     duration: float
     free: tuple[bool, ...]
     margin: float
+
+    def __post_init__(self):
+        # Build the (cached) MJX plant now, outside any trace (see VhipChunk).
+        if self.backend == "mjx":
+            self._plant()
 
     @property
     def steps_per_rollout(self) -> int:

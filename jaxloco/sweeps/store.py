@@ -35,6 +35,7 @@ OUTCOMES = "outcomes.parquet"
 MANIFEST = "manifest.json"
 _FINGERPRINT_KEY = b"jaxloco.sweep.fingerprint"
 _PART = re.compile(r"part-(\d{6,})\.parquet")
+_MANIFEST_KEYS = {"version", "fingerprint", "config", "n_samples", "chunk_size", "n_chunks"}
 
 
 class IncompleteSweepWarning(UserWarning):
@@ -200,9 +201,19 @@ def read_manifest(out: str | os.PathLike) -> dict:
     """
     path = Path(out) / MANIFEST
     try:
-        return json.loads(path.read_text())
+        manifest = json.loads(path.read_text())
     except (OSError, ValueError) as e:
         raise ValueError(f"{str(out)!r} is not a sweep folder (no readable {MANIFEST}): {e}") from e
+    if not isinstance(manifest, dict) or manifest.get("version") != MANIFEST_VERSION:
+        version = manifest.get("version") if isinstance(manifest, dict) else None
+        raise ValueError(
+            f"{str(path)!r} has manifest version {version!r}; this jaxloco reads version "
+            f"{MANIFEST_VERSION}"
+        )
+    missing = sorted(_MANIFEST_KEYS - set(manifest))
+    if missing:
+        raise ValueError(f"{str(path)!r} lacks {', '.join(missing)}")
+    return manifest
 
 
 def read_outcomes(out: str | os.PathLike, columns: list[str] | None = None) -> Outcomes:

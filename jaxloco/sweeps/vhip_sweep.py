@@ -8,8 +8,8 @@ velocities over ``sqrt(g z_f)``) or in units of the sampling box (:class:`VhipCh
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from typing import NamedTuple
 
 import jax.numpy as jnp
 
@@ -33,7 +33,8 @@ DEFAULT_VHIP_BOX = "c_x=-0.5:-0.3,c_z=z_f,cd_x=-0.5:1.7,cd_z=0"
 MAX_DT = 0.05
 
 
-class VhipChunk(NamedTuple):
+@dataclasses.dataclass(frozen=True)
+class VhipChunk:
     """The chunk program of a VHIP sweep: ``(VhipParams, u (C, 4)) -> dict``.
 
     Rollouts (:mod:`jaxloco.rollout`), the closed-form region ((4.25) or (4.5) & (4.7)) and the
@@ -61,6 +62,11 @@ class VhipChunk(NamedTuple):
     ratio_coords: bool = False
     box_scale: tuple[float, ...] | None = None
     stencil: bool = False
+
+    def __post_init__(self):
+        # Build the (cached) plant now, outside any trace: an MJX plant made while a
+        # shard_map over one mesh traces would keep arrays typed for that mesh.
+        self.plant  # noqa: B018
 
     @property
     def plant(self):
