@@ -1,7 +1,7 @@
-"""Benchmark of jaxloco.qp on whole-body-control-sized QPs (issue 5).
+"""Benchmark of jaxloco.qp on whole-body-control-sized QPs.
 
 Problems: the real momentum controller's QPs for Atlas
-(``jaxloco._qp_problems.atlas_wbc_problems``: 36 joint accelerations + 32 contact
+(``jaxloco.testing.qp_problems.atlas_wbc_problems``: 36 joint accelerations + 32 contact
 weights, 6 centroidal-dynamics equalities, 0 ≤ ρ ≤ ρ_max, at perturbed standing states and
 one 2 ms tick later); ``--no-real`` uses random Atlas-like WBC QPs (``wbc_problem``: + 6
 hard-task equalities, 4 inequalities, weights 10 / 1 / 1e-3) instead.
@@ -12,10 +12,12 @@ Measured on the current JAX backend, same problems, device and dtype:
   executable (``jax.jit(...).lower(...).compile()``, Python checks and tracing excluded,
   PjRt dispatch included), (b) through ``qp.solve`` (checks + jit dispatch), (c) inside
   one compiled ``lax.scan`` of 64 solves, as in a jitted control loop (no dispatch);
-* solves/s versus batch for jaxloco in four modes, ``cold`` / ``warm`` (while loop to
-  the tolerance) and ``fixed_cold`` / ``fixed_warm`` (``fixed_iterations=True``: a fixed
-  number of steps, one factorisation per ρ stage), and qpax 0.1.4 (batched JAX interior
-  point) at every batch;
+* solves/s versus batch for jaxloco in five modes, ``cold`` / ``warm`` (while loop to
+  the tolerance), ``fixed_cold`` / ``fixed_warm`` (``fixed_iterations=True``: a fixed
+  number of steps, one factorisation per ρ stage) and ``fixed_warm_generic`` (the same
+  30 warm steps without the ``diagonal_tail`` structure hint; ``tail_speedup`` in the
+  summary is ``fixed_warm / fixed_warm_generic`` per batch), and qpax 0.1.4 (batched JAX
+  interior point) at every batch;
 * real WBC QPs: converged fraction and exact iteration counts, objective vs Clarabel;
 * serial CPU references: OSQP (setup+solve, and a warm-started solve) and Clarabel, when
   importable (they are not on the GPU machine).
@@ -23,9 +25,9 @@ Measured on the current JAX backend, same problems, device and dtype:
 The JSON is rewritten after every item, so a run that is killed still leaves its data;
 an item that would start after ``--budget-s`` is recorded under ``skipped``.
 
-Usage::
+Usage (the result goes to ``experiments/results/bench_qp/<device>.json`` and ``.png``)::
 
-    .venv/bin/python experiments/bench_qp.py --out experiments/results/bench_qp.json [--quick]
+    .venv/bin/python experiments/bench_qp.py [--out PATH.json] [--quick]
 
 GPU (``--quick``): batches 1, 1024, 16384, 65536 and a 150 s budget; without ``--quick``
 1 … 262144.
@@ -47,8 +49,6 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 MODES = ("cold", "warm", "fixed_cold", "fixed_warm", "fixed_warm_generic")
 ITEMS = ("latency", "latency_sync", "osqp", "real_wbc", "sweep")
@@ -74,7 +74,11 @@ def _stats_us(ts):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="experiments/results/bench_qp.json")
+    ap.add_argument(
+        "--out",
+        default=None,
+        help="result JSON (default: experiments/results/bench_qp/<device>.json)",
+    )
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     ap.add_argument("--batches", default=None, help="comma-separated batch sizes")
@@ -106,8 +110,9 @@ def main(argv=None) -> int:
         jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
-    from jaxloco import qp
-    from jaxloco._qp_problems import QPData, atlas_wbc_problems, perturb, wbc_problem
+    from jaxloco import qp, results_path, run_info
+    from jaxloco.commands._common import write_json
+    from jaxloco.testing.qp_problems import QPData, atlas_wbc_problems, perturb, wbc_problem
 
     backend = jax.default_backend()
     gpu = backend != "cpu"
@@ -122,7 +127,6 @@ def main(argv=None) -> int:
         args.budget_s = (150.0 if args.quick else 500.0) if gpu else 900.0
     n_real = 0 if args.no_real else (args.real or (256 if gpu else 64))
 
-    dev = jax.devices()[0]
     # The real WBC QPs have the structure qp.solve(diagonal_tail=...) exploits: the 32
     # contact weights (the bounded variables, last) have a diagonal, decoupled cost.
     tail = 0 if args.no_real or args.diagonal_tail == "0" else -1  # -1: set from the data
@@ -134,13 +138,11 @@ def main(argv=None) -> int:
     # fixed_warm_generic: a copy taken before the structure hint is added (below).
     mode_opts = {"cold": opts, "warm": opts, "fixed_cold": fixed_cold, "fixed_warm": fixed_warm,
                  "fixed_warm_generic": dict(fixed_warm)}  # fmt: skip
-    out = Path(args.out)
+    out = Path(args.out or results_path("bench_qp"))
     out.parent.mkdir(parents=True, exist_ok=True)
     result = {
         "benchmark": "bench_qp",
-        "backend": backend,
-        "device": getattr(dev, "device_kind", str(dev)),
-        "n_devices": jax.device_count(),
+        **run_info(),
         "platform": platform.platform(),
         "cpu_count": os.cpu_count(),
         "load_average_start": os.getloadavg() if hasattr(os, "getloadavg") else None,
@@ -160,7 +162,7 @@ def main(argv=None) -> int:
     def dump():
         result["elapsed_s"] = time.perf_counter() - t_start
         result["load_average_end"] = os.getloadavg() if hasattr(os, "getloadavg") else None
-        out.write_text(json.dumps(result, indent=2))
+        write_json(out, result)
 
     def budget_ok(label):
         if time.perf_counter() - t_start > args.budget_s:
@@ -501,6 +503,12 @@ def main(argv=None) -> int:
         and max(r.get(m, {}).get("solves_per_s", 0.0) for m in MODES) > r["qpax"]["solves_per_s"]
     ]
     result["best_solves_per_s"] = best
+    # The structure hint's speedup, same run and batch: 30 warm steps with and without it.
+    result["tail_speedup"] = {
+        str(r["batch"]): r["fixed_warm"]["solves_per_s"] / r["fixed_warm_generic"]["solves_per_s"]
+        for r in rows
+        if "fixed_warm" in r and "fixed_warm_generic" in r
+    }
     result["targets"] = {
         "latency_warm_in_scan_median_le_200us": (
             lat["warm_in_scan"]["median_us"] <= 200.0 if "warm_in_scan" in lat else None
@@ -510,6 +518,8 @@ def main(argv=None) -> int:
         "qpax_batches": [r["batch"] for r in rows if "qpax" in r],
     }
     dump()
+    for B, ratio in result["tail_speedup"].items():
+        print(f"batch {B}: fixed_warm / fixed_warm_generic = {ratio:.2f}")
     print(f"wrote {out}")
     _plot(result, out.with_suffix(".png"))
     return 0
@@ -539,26 +549,52 @@ def _plot(res, path):
         )
     ax.set_xlabel("batch size")
     ax.set_ylabel("solves / s")
-    ax.set_title(f"WBC QP (n={res['problem']['n']}), {res['device']}, {res['dtype']}", fontsize=9)
+    date = (res.get("date") or "")[:10]
+    ax.set_title(
+        f"WBC QP (n={res['problem']['n']}), {res['device']}, {res['dtype']}, {date}", fontsize=9
+    )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
+    _plot_right(ax2, res, rows, osqp)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    print(f"wrote {path}")
+
+
+def _plot_right(ax, res, rows, osqp):
+    """Batch-1 latency; where the run has none (a GPU run spends its budget on the sweep),
+    the structure hint's speedup per batch; else what was skipped, so the panel is never
+    blank."""
     lat = res.get("latency_batch1", {})
-    names = [k for k in lat if "median_us" in lat[k]]
+    names = [k for k in lat if isinstance(lat[k], dict) and "median_us" in lat[k]]
     if names:
         med = [lat[k]["median_us"] for k in names]
         p99 = [lat[k]["p99_us"] for k in names]
         y = np.arange(len(names))
-        ax2.barh(y, p99, color="#cccccc", label="p99")
-        ax2.barh(y, med, color="#4477aa", label="median")
-        ax2.axvline(200, color="r", ls="--", lw=0.8, label="200 µs target")
+        ax.barh(y, p99, color="#cccccc", label="p99")
+        ax.barh(y, med, color="#4477aa", label="median")
+        ax.axvline(200, color="r", ls="--", lw=0.8, label="200 µs target")
         if osqp:
-            ax2.axvline(osqp["warm_solve_s"] * 1e6, color="k", ls=":", lw=0.8, label="OSQP warm")
-        ax2.set_yticks(y, names, fontsize=7)
-        ax2.set_xlabel("batch-1 latency (µs)")
-        ax2.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    print(f"wrote {path}")
+            ax.axvline(osqp["warm_solve_s"] * 1e6, color="k", ls=":", lw=0.8, label="OSQP warm")
+        ax.set_yticks(y, names, fontsize=7)
+        ax.set_xlabel("batch-1 latency (µs)")
+        ax.legend(fontsize=7)
+        return
+    pts = [(r["batch"], r["fixed_warm"]["solves_per_s"] / r["fixed_warm_generic"]["solves_per_s"])
+           for r in rows if "fixed_warm" in r and "fixed_warm_generic" in r]  # fmt: skip
+    if pts:
+        ax.semilogx(*zip(*pts, strict=True), "d-", color="tab:red")
+        ax.axhline(1.0, color="k", lw=0.8)
+        ax.set_xlabel("batch size")
+        ax.set_ylabel("fixed_warm / fixed_warm_generic")
+        ax.set_title(f"diagonal_tail={res.get('diagonal_tail')} speedup (no latency rows)",
+                     fontsize=9)  # fmt: skip
+        ax.grid(True, which="both", alpha=0.3)
+        return
+    skipped = ", ".join(s["item"] for s in res.get("skipped", [])[:6]) or "none"
+    ax.text(0.5, 0.5, f"no latency rows\n(skipped: {skipped})", ha="center", va="center",
+            fontsize=8, transform=ax.transAxes)  # fmt: skip
+    ax.set_axis_off()
 
 
 if __name__ == "__main__":

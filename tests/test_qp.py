@@ -12,12 +12,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from jaxloco import qp
-from jaxloco._qp_problems import QPData, perturb, random_qp, wbc_problem
+from jaxloco.qp import core
+from jaxloco.qp import polish as qp_polish
+from jaxloco.testing.qp_problems import QPData, perturb, random_qp, wbc_problem
 
 clarabel = pytest.importorskip("clarabel")
 sparse = pytest.importorskip("scipy.sparse")
 
-_OBJ_RTOL = 1e-6  # objective vs Clarabel, relative (issue 5)
+_OBJ_RTOL = 1e-6  # objective vs Clarabel, relative
 _X_ATOL = 1e-5  # x vs Clarabel where the minimiser is unique
 _KKT_ATOL = 1e-6  # reported residuals of a SOLVED float64 problem (tol 1e-9)
 _GRAD_ATOL = 1e-5  # implicit gradient vs central finite differences
@@ -277,10 +279,10 @@ def test_batch_matches_one_at_a_time_and_no_recompile():
         if int(one.status) == qp.SOLVED:
             np.testing.assert_allclose(out.x[i], one.x, atol=1e-8)
     assert int(out.status[-1]) == qp.PRIMAL_INFEASIBLE
-    before = qp._TRACE_COUNT[0]
+    before = core.TRACE_COUNT[0]
     _solve64()(*[a + 0.0 for a in batch])
     _solve(probs[0])
-    assert qp._TRACE_COUNT[0] == before
+    assert core.TRACE_COUNT[0] == before
 
 
 def test_vmap_cold_warm_start_and_failed_polish_match_unbatched(monkeypatch):
@@ -288,8 +290,9 @@ def test_vmap_cold_warm_start_and_failed_polish_match_unbatched(monkeypatch):
     z of shape (0,)) gives the one-at-a-time answers, also when the polish fails: XLA CPU's
     vectorised max drops NaN at this batch size, so a NaN polish once reported errp = 0,
     was taken, and every x came back 0 with NUMERICAL_ERROR."""
-    from jaxloco._qp_steps import polish
     from jaxloco.control import momentum
+
+    polish = qp_polish.polish
 
     rng = np.random.default_rng(7)
     probs = [random_qp(rng, 5, 2, 0) for _ in range(64)]
@@ -301,15 +304,15 @@ def test_vmap_cold_warm_start_and_failed_polish_match_unbatched(monkeypatch):
     def run(m, w):
         return qp.solve(m.P, m.q, A=m.E, b=m.f, lb=m.lb, ub=m.ub, init=w, **kw)
 
-    def nan_polish(*a):
-        xp, zp, yp, err = polish(*a)
+    def nan_polish(*a, **k):
+        xp, zp, yp, err = polish(*a, **k)
         return xp * jnp.nan, zp, yp * jnp.nan, err
 
     warm = jax.vmap(momentum.init_warm_start)(qps)
     assert warm.z.shape == (64, 0) and warm.status.shape == (64,)
     good = jax.jit(jax.vmap(run))(qps, warm)
     refs = {i: _solve(probs[i]) for i in (0, 31, 63)}  # unbatched, real polish
-    monkeypatch.setattr(qp, "_polish", nan_polish)
+    monkeypatch.setattr(qp_polish, "polish", nan_polish)
     kw["check_every"] = 11
     bad = jax.jit(jax.vmap(run))(qps, warm)
     for i, ref in refs.items():
@@ -481,3 +484,101 @@ def test_diagonal_tail_rejects_wrong_structure_and_reports_it_under_jit():
     sol = f(*[jnp.asarray(a, jnp.float64) for a in d])
     assert int(sol.status) != qp.SOLVED
     assert int(_solve(d).status) == qp.SOLVED
+
+
+# ----------------------------------------------------------------------------- options
+
+
+def test_settings_object_and_keyword_options_are_one_thing():
+    """``settings=qp.Settings(...)`` and keyword options give the same solve; keywords
+    override the object's fields; the defaults are those of ``Settings()``."""
+    d = [jnp.asarray(a, jnp.float64) for a in _pad(random_qp(np.random.default_rng(5), 6, 2, 3))]
+    kw = dict(tol=_TOL64, max_iter=_MAXIT64, check_every=9)
+    by_kw = qp.solve(*d, **kw)
+    by_obj = qp.solve(*d, settings=qp.Settings(**kw))
+    overridden = qp.solve(*d, settings=qp.Settings(tol=1.0, check_every=9), tol=_TOL64,
+                          max_iter=_MAXIT64)  # fmt: skip
+    assert int(by_kw.status) == qp.SOLVED
+    for other in (by_obj, overridden):
+        assert int(other.iterations) == int(by_kw.iterations)
+        np.testing.assert_array_equal(np.asarray(other.x), np.asarray(by_kw.x))
+    assert qp.Settings().tol == 1e-5 and qp.Settings().max_iter == 4000
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(tol=-1.0),
+        dict(tol=np.nan),
+        dict(max_iter=0),
+        dict(max_iter=np.inf),
+        dict(rho=0.0),
+        dict(alpha=2.0),
+        dict(check_every=0),
+        dict(scaling_iters=-1),
+        dict(max_rho_updates=-1),
+        dict(refine=-1),
+        dict(diagonal_tail=-1),
+    ],
+)
+def test_options_out_of_range_raise(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        qp.solve(np.eye(2), np.ones(2), **bad)
+
+
+def test_unknown_option_or_settings_type_raise():
+    with pytest.raises(TypeError, match="unknown solver options"):
+        qp.solve(np.eye(2), np.ones(2), tolerance=1e-3)
+    with pytest.raises(TypeError, match="Settings"):
+        qp.solve(np.eye(2), np.ones(2), settings={"tol": 1e-3})
+
+
+# ----------------------------------------------------------------------------- structure
+
+
+def _module_imports(path):
+    """(module-level, function-level) ``jaxloco`` imports of one source file."""
+    import ast
+
+    tree = ast.parse(path.read_text())
+    top, inner = set(), set()
+
+    def names(node):
+        if isinstance(node, ast.Import):
+            return [a.name for a in node.names]
+        if isinstance(node, ast.ImportFrom) and node.module:
+            return [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        return []
+
+    for node in tree.body:
+        top.update(n for n in names(node) if n.startswith("jaxloco"))
+    for fn in ast.walk(tree):
+        if isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+            for node in ast.walk(fn):
+                inner.update(n for n in names(node) if n.startswith("jaxloco"))
+    return top, inner
+
+
+def test_qp_package_imports_point_one_way():
+    """jaxloco.qp imports neither jaxloco.control nor the test fixtures, has no
+    function-level jaxloco import, and its modules import each other without a cycle."""
+    from pathlib import Path
+
+    root = Path(qp.__file__).parent
+    mods = {p.stem: p for p in root.glob("*.py") if p.stem != "__init__"}
+    graph = {}
+    for name, path in mods.items():
+        top, inner = _module_imports(path)
+        assert not inner, f"{name}: function-level imports {sorted(inner)}"
+        bad = [m for m in top if m.startswith(("jaxloco.control", "jaxloco.testing"))]
+        assert not bad, f"{name} imports {bad}"
+        graph[name] = {m.split(".")[2] for m in top if m.startswith("jaxloco.qp.")} & set(mods)
+        graph[name].discard(name)
+
+    def visit(node, stack):
+        assert node not in stack, f"import cycle: {' -> '.join([*stack, node])}"
+        for nxt in graph[node]:
+            visit(nxt, [*stack, node])
+
+    for name in graph:
+        visit(name, [])

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from jaxloco import qp
-from jaxloco._qp_problems import atlas_wbc_problems, random_qp
+from jaxloco.testing.qp_problems import atlas_wbc_problems, random_qp
 
 clarabel = pytest.importorskip("clarabel")
 sparse = pytest.importorskip("scipy.sparse")
 
 _TOL = 1e-4  # the controller's tolerance (relative residuals)
-_CONVERGED = 0.99  # issue 5: >= 99 % of real WBC QPs converged
+_CONVERGED = 0.99  # >= 99 % of real WBC QPs converged
 _COLD_MAX_IT = 60  # float32, cold, measured 23 median / 39 max on 64 problems
 _WARM_MEDIAN_IT = 20  # warm start from the previous tick (measured 11)
 _OBJ_REL = 1e-4  # float32 objective vs Clarabel (float64), relative

@@ -253,7 +253,7 @@ class StandingController:
     Attributes:
       robot: the :class:`jaxloco.robot.Robot`.
       solver: ``"newton"`` (default, condensed only: projected Newton,
-        :mod:`jaxloco.control.boxqp`), ``"jaxloco"`` (:func:`jaxloco.qp.solve`) or
+        :mod:`jaxloco.qp.box`), ``"jaxloco"`` (:func:`jaxloco.qp.solve`) or
         ``"boxosqp"`` (jaxopt), see :mod:`jaxloco.control.momentum`.
       max_iter: QP iteration cap per tick (Newton steps or ADMM iterations).
       tol: QP tolerance.

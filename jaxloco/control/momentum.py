@@ -36,15 +36,15 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
 from jaxloco import qp as jqp
-from jaxloco.control import boxqp
 from jaxloco.control.tasks import MotionTask, soft_cost
+from jaxloco.qp import box as boxqp
 
 SOLVERS = ("jaxloco", "boxosqp")
 """Solvers of the full QP (:func:`solve`)."""
 
 CONDENSED_SOLVERS = ("newton", "jaxloco", "boxosqp")
 """Solvers of the condensed QP (:func:`solve_condensed`): ``"newton"`` is the projected
-Newton method of :mod:`jaxloco.control.boxqp`."""
+Newton method of :mod:`jaxloco.qp.box`."""
 
 # QP status codes shared by both back ends (same values as jaxloco.qp).
 SOLVED, MAX_ITER, OTHER = 1, 2, 5
@@ -370,7 +370,7 @@ def solve_condensed(
     """Solve a momentum QP through its condensed form (:func:`condense`).
 
     The box QP in ``rho`` goes to the projected Newton method of
-    :mod:`jaxloco.control.boxqp` (``"newton"``, default) or to the solvers of :func:`solve`
+    :mod:`jaxloco.qp.box` (``"newton"``, default) or to the solvers of :func:`solve`
     (``jaxloco.qp`` or jaxopt ``BoxOSQP``), warm started; its answer is clipped to the box
     and mapped back to ``vdot``. The returned :class:`QPInfo` residuals are those of the
     full QP.

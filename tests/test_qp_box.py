@@ -1,4 +1,4 @@
-"""Tests of the projected Newton box-QP solver (jaxloco.control.boxqp) against Clarabel,
+"""Tests of the projected Newton box-QP solver (jaxloco.qp.box) against Clarabel,
 float64, on random problems with the condensed momentum QP's structure (few rows in W,
 a small diagonal, bounds with some lb == ub as for inactive contacts)."""
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from jaxloco.control import boxqp
+from jaxloco.qp import box as boxqp
 
 _OBJ_TOL = 1e-7  # relative objective vs Clarabel
 _N, _M = 12, 3

@@ -1,6 +1,6 @@
 """Projected Newton for the condensed momentum QP (a box QP with low-rank-plus-diagonal cost).
 
-After ``vdot`` is eliminated (:func:`jaxloco.control.momentum.condense`) the momentum QP of
+After ``vdot`` is eliminated (``jaxloco.control.momentum.condense``) the momentum QP of
 thesis 3.3.3 is
 
     minimise    f(rho) = 1/2 |W rho|^2 + 1/2 rho^T diag(e) rho + g^T rho
@@ -17,7 +17,7 @@ project it on the box and keep the best of a few step lengths (with projected-gr
 steps as a safeguard). Every iterate is feasible.
 
 Fixed shapes and an iteration cap (``lax.while_loop``), ``jit``/``vmap`` safe; status codes
-as :mod:`jaxloco.qp` (``SOLVED`` 1, ``MAX_ITER`` 2).
+those of :func:`jaxloco.qp.solve` (``SOLVED``, ``MAX_ITER``).
 """
 
 from __future__ import annotations
@@ -28,7 +28,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-SOLVED, MAX_ITER = 1, 2
+from jaxloco.qp.types import MAX_ITER, SOLVED
+
+__all__ = ["MAX_ITER", "SOLVED", "BoxQPResult", "objective", "solve"]
 
 EPS_ACTIVE = 1e-3  # cap of the epsilon-active set, relative to |x|_inf
 _STEPS = 2.0 ** -np.arange(12)  # line-search candidates 1, 1/2, ..., 1/2048
@@ -53,13 +55,20 @@ class BoxQPResult(NamedTuple):
 
 
 def objective(W, e, g, x):
-    """``1/2 |W x|^2 + 1/2 sum e x^2 + g^T x``; ``x`` may carry leading axes."""
+    """The box QP's cost ``1/2 |W x|^2 + 1/2 sum e x^2 + g^T x`` (the condensed (3.14)).
+
+    Args:
+      W: ``(m, n)``; e: ``(n,)``; g: ``(n,)``; x: ``(..., n)`` (leading axes allowed).
+    """
     Wx = x @ W.T
     return 0.5 * jnp.sum(Wx**2, -1) + 0.5 * jnp.sum(e * x**2, -1) + x @ g
 
 
 def solve(W, e, g, lb, ub, x0=None, *, max_iter: int = 4, tol: float = 1e-4) -> BoxQPResult:
     """Minimise ``1/2 |W x|^2 + 1/2 x^T diag(e) x + g^T x`` over ``lb <= x <= ub``.
+
+    The condensed momentum QP of thesis 3.3.3 ((3.14) with ``vdot`` eliminated), by
+    Bertsekas' projected Newton method.
 
     Args:
       W: ``(m, n)``; e: ``(n,)`` positive diagonal; g: ``(n,)``; lb, ub: ``(n,)`` finite,

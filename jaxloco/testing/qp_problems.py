@@ -2,12 +2,12 @@
 
 * :func:`wbc_problem`: random QPs with the controller's structure (host-side NumPy);
 * :func:`atlas_wbc_problems`: the real controller's QPs for Atlas at perturbed standing
-  states and one control tick later (built with :class:`jaxloco.control.balance.
-  StandingController` through the public control API; one compilation per process);
+  states and one control tick later (built with
+  :class:`jaxloco.control.balance.StandingController`; one compilation per process);
 * :func:`random_qp`, :func:`perturb`: generic random QPs and the "next tick".
 
-Shared by ``tests/test_qp*.py`` and ``experiments/bench_qp.py``; the returned data are
-NumPy arrays (nothing here is meant to run under ``jit``).
+Shared by the QP tests and ``experiments/bench_qp.py``; the returned data are NumPy arrays
+(nothing here is meant to run under ``jit``).
 """
 
 from __future__ import annotations
@@ -15,7 +15,14 @@ from __future__ import annotations
 import functools
 from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
+import mujoco
 import numpy as np
+
+from jaxloco import robot as rb
+from jaxloco.control.balance import StandingController
+from jaxloco.control.obs import observe
 
 
 class QPData(NamedTuple):
@@ -149,18 +156,14 @@ def random_qp(
 
 @functools.cache
 def _atlas_builder():
-    import jax
-    from mujoco import mjx
-
-    from jaxloco import robot as rb
-    from jaxloco.control.balance import StandingController
-
     robot = rb.load("atlas")
-    # Rigid-body terms recomputed from (qpos, qvel): no MJX forward pass needed here.
-    ctl = StandingController(robot, reuse_data=False)
+    ctl = StandingController(robot)
     params = ctl.default_params()
-    d0 = mjx.make_data(robot.model)
-    one = lambda q, v: ctl.build_qp(params, d0.replace(qpos=q, qvel=v))[0]
+
+    def one(q, v):
+        # Rigid-body terms from (qpos, qvel) alone: no MJX forward pass needed here.
+        return ctl.build_qp(params, ctl.terms(observe(0.0, q, v)))[0]
+
     return robot, jax.jit(jax.vmap(one))
 
 
@@ -179,9 +182,6 @@ def atlas_wbc_problems(
         (36 accelerations + 32 contact weights), 6 equalities (centroidal dynamics),
         no inequality rows, bounds ``0 ≤ ρ ≤ ρ_max`` (float64 copies of the float32 data).
     """
-    import jax.numpy as jnp
-    import mujoco
-
     robot, build = _atlas_builder()
     rng = np.random.default_rng(seed)
     q0 = np.asarray(robot.keyframes["stand"], np.float64)
@@ -205,3 +205,31 @@ def atlas_wbc_problems(
         )  # fmt: skip
 
     return qpdata(q, v), qpdata(q1, v1)
+
+
+def near_singular_qp(rng: np.random.Generator, p_low_rank: float = 0.3) -> QPData:
+    """A random feasible convex QP whose cost may be nearly singular.
+
+    ``n`` uniform in 5…90, up to 6 equalities and 60 inequalities (all satisfied by a point
+    of ``[-1, 1]ⁿ``), and ``P = U Uᵀ + 10⁻⁶ I`` with ``U`` of rank ``n / 3`` with
+    probability ``p_low_rank`` (else ``P = M Mᵀ / n``, well conditioned): positive
+    definite, so bounded, but with curvature 10⁻⁶ along ``2n/3`` directions, where the
+    minimiser may lie far away. Each variable has the bound -2 (2) below (above) with
+    probability 1/2.
+    """
+    n = int(rng.integers(5, 91))
+    me, mi = int(rng.integers(0, 7)), int(rng.integers(0, 61))
+    if rng.uniform() < p_low_rank:
+        U = rng.standard_normal((n, max(1, n // 3)))
+        P = U @ U.T + 1e-6 * np.eye(n)
+    else:
+        M = rng.standard_normal((n, n))
+        P = M @ M.T / n
+    q = rng.standard_normal(n)
+    x0 = rng.uniform(-1.0, 1.0, n)
+    A = rng.standard_normal((me, n))
+    G = rng.standard_normal((mi, n))
+    h = G @ x0 + rng.uniform(0.0, 1.0, mi)
+    lb = np.where(rng.uniform(size=n) < 0.5, -np.inf, -2.0)
+    ub = np.where(rng.uniform(size=n) < 0.5, np.inf, 2.0)
+    return QPData(0.5 * (P + P.T), q, A, A @ x0, G, h, lb, ub)
