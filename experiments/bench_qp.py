@@ -549,10 +549,9 @@ def _plot(res, path):
         )
     ax.set_xlabel("batch size")
     ax.set_ylabel("solves / s")
-    date = (res.get("date") or "")[:10]
-    ax.set_title(
-        f"WBC QP (n={res['problem']['n']}), {res['device']}, {res['dtype']}, {date}", fontsize=9
-    )
+    when = f", {res['date'][:10]}" if res.get("date") else ""
+    ax.set_title(f"WBC QP (n={res['problem']['n']}), {res['device']}, {res['dtype']}{when}",
+                 fontsize=9)  # fmt: skip
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     _plot_right(ax2, res, rows, osqp)
@@ -584,6 +583,8 @@ def _plot_right(ax, res, rows, osqp):
            for r in rows if "fixed_warm" in r and "fixed_warm_generic" in r]  # fmt: skip
     if pts:
         ax.semilogx(*zip(*pts, strict=True), "d-", color="tab:red")
+        for b, r in pts:
+            ax.annotate(f"{r:.2f}×", (b, r), textcoords="offset points", xytext=(4, 4), fontsize=7)
         ax.axhline(1.0, color="k", lw=0.8)
         ax.set_xlabel("batch size")
         ax.set_ylabel("fixed_warm / fixed_warm_generic")
