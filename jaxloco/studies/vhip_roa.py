@@ -26,6 +26,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from jaxloco import sweeps, vhip
+from jaxloco._runinfo import run_info
 
 # Sampling box of the agreement study, in (c_x, c_z, a / omega_f, cd_z) with cd_x = a c_x.
 # Sampling the ratio a = cd_x / c_x (the regions are double cones in (c_x, cd_x)) keeps
@@ -242,13 +243,13 @@ def run(
     )  # fmt: skip
     c_ex = abs(EXAMPLE["c_x0"])
     summary = {
+        **run_info(),
         "g": g,
         "z_f": z_f,
         "samples": int(samples),
         "seed": seed,
         "duration_s": duration,
         "dt_s": dt,
-        "device": str(jax.devices()[0]),
         "velocity_ratio_orbital_energy": ratio_cf["orbital_energy"],
         "velocity_ratio_clipped": ratio_cf["clipped"],
         "velocity_ratio_orbital_energy_simulated": ratio_sim["orbital_energy"].tolist(),
