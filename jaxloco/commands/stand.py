@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxloco import robot as rb
-from jaxloco import sim
+from jaxloco import run_info, sim
 from jaxloco.commands._common import (
     add_json_flag,
     bounded_int,
@@ -163,6 +163,7 @@ def summarize(robot, ctl, result, pushes, t_end, steps, wall_s, compile_s, args)
     ok = ~fell
     log = result.log
     return {
+        **run_info(),
         "fall_rate": float(fell.mean()),
         "max_com_error_m": float(s.max_com_error[ok].max()) if ok.any() else None,
         "max_com_error_unpushed_m": float(s.max_com_error[0]),
@@ -174,7 +175,6 @@ def summarize(robot, ctl, result, pushes, t_end, steps, wall_s, compile_s, args)
         "saturated_tick_fraction": float(s.saturated_ticks.sum() / (batch * steps)),
         "max_cone_violation_N": float(s.max_cone_violation.max()),
         "controlled_steps_per_s": float(batch * steps / wall_s),
-        "device": f"{jax.default_backend()}: {jax.devices()[0].device_kind}",
         "batch": batch,
         "duration_s": t_end,
         "steps": steps,
@@ -416,7 +416,8 @@ def _human(s: dict, out_dir: Path) -> str:
     agree = s["lip_agreement"]
     err = s["max_com_error_m"]
     lines = [
-        f"stand: {s['batch']} worlds x {s['duration_s']:g} s ({s['steps']} ticks), {s['device']}",
+        f"stand: {s['batch']} worlds x {s['duration_s']:g} s ({s['steps']} ticks) on "
+        f"{s['backend']}: {s['device']}",
         f"  fell: {round(s['fall_rate'] * s['batch'])} of {s['batch']} worlds; "
         f"pushed: {agree['pushed']} (LIP: {agree['lip_recoverable_and_stood']} recoverable "
         f"and stood, {agree['lip_recoverable_but_fell']} recoverable but fell, "
