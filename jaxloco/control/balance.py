@@ -294,6 +294,7 @@ class StandingController:
 
     @property
     def n_rho(self) -> int:
+        """Number of contact-force multipliers (points x rays)."""
         return len(CORNER_SITES) * ct.N_RAYS
 
     @property

@@ -21,7 +21,7 @@ from collections.abc import Mapping
 import jax
 import jax.numpy as jnp
 
-from jaxloco.robot.forward import RobotData, check_vector
+from jaxloco.robot.forward import RobotData, _check_vector
 from jaxloco.robot.kinematics import frame_jacobian
 from jaxloco.robot.model import Robot
 
@@ -73,11 +73,11 @@ def rnea(
     Returns:
       tau, shape (nv,).
     """
-    check_vector(vdot, robot.nv, "vdot (qacc)")
+    _check_vector(vdot, robot.nv, "vdot (qacc)")
     wrenches = dict(contact_wrenches or {})
     for frame, w in wrenches.items():
         robot.site_id(frame)
-        check_vector(w, 6, f"contact_wrenches[{frame!r}]")
+        _check_vector(w, 6, f"contact_wrenches[{frame!r}]")
     vdot = jnp.asarray(vdot, data.M.dtype)
     tau = data.M @ vdot + data.bias
     if wrenches:

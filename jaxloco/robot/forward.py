@@ -105,7 +105,7 @@ def _forward(robot: Robot, q: jax.Array, v: jax.Array) -> RobotData:
     return from_mjx_data(robot, _stages(robot, q, v))
 
 
-def check_vector(x, n: int, name: str) -> None:
+def _check_vector(x, n: int, name: str) -> None:
     """``ValueError`` unless ``x`` has shape ``(n,)`` (and, when concrete, finite entries)."""
     shape = jnp.shape(x)
     if shape != (n,):
@@ -125,10 +125,10 @@ def forward(robot: Robot, q: jax.Array, v: jax.Array | None = None) -> RobotData
       The :class:`RobotData` at ``(q, v)``. ``jit``/``vmap``/``grad`` safe (``vmap`` for
       batches). Thesis (3.1): ``M`` and ``c`` of the equations of motion.
     """
-    check_vector(q, robot.nq, "q (qpos)")
+    _check_vector(q, robot.nq, "q (qpos)")
     if v is None:
         v = jnp.zeros(robot.nv, robot.model.body_mass.dtype)
-    check_vector(v, robot.nv, "v (qvel)")
+    _check_vector(v, robot.nv, "v (qvel)")
     return _forward(robot, q, v)
 
 
