@@ -37,6 +37,7 @@ Capturability model (derived in ``docs/lip.md``):
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -44,15 +45,20 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from jaxloco import rollout
 from jaxloco._checks import (
     batch_shape,
     check_param,
     check_trailing,
     is_concrete,
 )
+from jaxloco.protocol import stateless
 
 __all__ = [
     "CaptureRegion",
+    "StepCommand",
+    "StepObs",
+    "StepParams",
     "SteppingPlan",
     "SteppingResult",
     "capture_point",
@@ -61,11 +67,15 @@ __all__ = [
     "capture_region_radii",
     "capture_region_radius",
     "dynamics",
+    "greedy_stepping_law",
     "icp_control",
     "icp_evolution",
     "in_capture_region",
     "is_n_step_capturable",
+    "monitor",
     "natural_frequency",
+    "plan_stepping_law",
+    "plant",
     "simulate_stepping",
 ]
 
@@ -431,56 +441,133 @@ def _rk4_constant_cop(c, cd, p, omega, t, n_substeps: int):
     return c, cd
 
 
-def _simulate_one(c, cd, foot, r, l, dts, omega, tol, plan, n_steps, n_substeps, greedy):
-    """One world: ``n_steps`` stances + steps, freezing the state once captured."""
+class StepParams(NamedTuple):
+    """Parameters of one LIP stepping world (:func:`plant`, the stepping laws, :func:`monitor`).
 
-    def captured_at(c, cd, foot):
-        return _norm(c + cd / omega - foot) <= r + tol
+    Attributes: ``r_foot``, ``l_max``, ``dt_step``, ``omega``, ``tol`` as in
+    :func:`simulate_stepping`, and ``plan``: a :class:`SteppingPlan` of this world, or
+    ``None`` for the greedy law.
+    """
 
-    def stance(carry, plan_k):
-        c, cd, foot, done, n_taken = carry
-        xi = c + cd / omega
-        if greedy:
-            # The foot-disc point nearest the ICP: it minimises |xi(t) - foot| for all t.
-            v = xi - foot
-            p = foot + _unit(v) * jnp.minimum(r, _norm(v))
-            t = dts
-        else:
-            cop_k, step_k, t_k = plan_k
-            p = foot + _clip_disc(cop_k, r)
-            t = jnp.maximum(t_k, dts)
-        c1, cd1 = _rk4_constant_cop(c, cd, p, omega, t, n_substeps)
-        xi1 = c1 + cd1 / omega
-        if greedy:
-            w = xi1 - foot
-            step = _unit(w) * jnp.minimum(l, _norm(w))
-        else:
-            step = _clip_disc(step_k, l)
-        foot1 = foot + step
-        keep = done
-        c = jnp.where(keep, c, c1)
-        cd = jnp.where(keep, cd, cd1)
-        foot = jnp.where(keep, foot, foot1)
-        n_taken = jnp.where(keep, n_taken, n_taken + 1)
-        done = done | captured_at(c, cd, foot)
-        return (c, cd, foot, done, n_taken), None
-
-    done0 = captured_at(c, cd, foot)
-    carry = (c, cd, foot, done0, jnp.zeros((), jnp.int32))
-    if n_steps > 0:
-        xs = None if greedy else (plan.cop[:n_steps], plan.step, plan.t_stance)
-        carry, _ = lax.scan(stance, carry, xs, length=n_steps)
-    c, cd, foot, done, n_taken = carry
-    return SteppingResult(done, n_taken, c, cd, foot, c + cd / omega)
+    r_foot: jax.Array
+    l_max: jax.Array
+    dt_step: jax.Array
+    omega: jax.Array
+    tol: jax.Array
+    plan: SteppingPlan | None = None
 
 
-@functools.partial(jax.jit, static_argnames=("n_steps", "n_substeps", "greedy"))
-def _simulate_batch(c, cd, foot, r, l, dts, omega, tol, plan, *, n_steps, n_substeps, greedy):
-    fn = lambda *a: _simulate_one(*a, n_steps=n_steps, n_substeps=n_substeps, greedy=greedy)
-    plan_axes = None if plan is None else SteppingPlan(0, 0, 0)
-    return jax.vmap(fn, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, plan_axes))(
-        c, cd, foot, r, l, dts, omega, tol, plan
+class StepObs(NamedTuple):
+    """What the stepping laws see: CoM position and velocity, stance foot point ``(2,)`` and
+    the index ``k`` of the current stance."""
+
+    c: jax.Array
+    cd: jax.Array
+    foot: jax.Array
+    k: jax.Array
+
+
+class StepCommand(NamedTuple):
+    """A stepping law's output at an observation: the CoP ``cop`` ``(2,)`` to hold from now,
+    the stance time ``t_stance`` from now, and the foot displacement ``step`` ``(2,)`` to
+    take if the stance ends now (the plant uses it at touchdown)."""
+
+    cop: jax.Array
+    step: jax.Array
+    t_stance: jax.Array
+
+
+def greedy_stepping_law(params: StepParams, obs: StepObs) -> StepCommand:
+    """The capture strategy attaining the radii ``d_N``: CoP at the foot-disc point nearest
+    the ICP (it minimises ``|xi(t) - foot|`` for all ``t``) for ``dt_step``, then a step of
+    ``min(l_max, |xi - foot|)`` straight toward the ICP (Koolen et al. 2012)."""
+    v = obs.c + obs.cd / params.omega - obs.foot
+    dist, e = _norm(v), _unit(v)
+    return StepCommand(
+        cop=obs.foot + e * jnp.minimum(params.r_foot, dist),
+        step=e * jnp.minimum(params.l_max, dist),
+        t_stance=params.dt_step,
     )
+
+
+def plan_stepping_law(params: StepParams, obs: StepObs) -> StepCommand:
+    """Follow ``params.plan`` (open loop): stance ``k`` holds ``foot + cop[k]`` (projected on
+    the foot disc) for ``max(t_stance[k], dt_step)``, then steps ``step[k]`` (projected on
+    the disc of radius ``l_max``)."""
+    k = obs.k.astype(jnp.int32)
+    plan = params.plan
+
+    def take(a):
+        return jnp.take(a, k, axis=0, mode="clip")
+
+    return StepCommand(
+        cop=obs.foot + _clip_disc(take(plan.cop), params.r_foot),
+        step=_clip_disc(take(plan.step), params.l_max),
+        t_stance=jnp.maximum(take(plan.t_stance), params.dt_step),
+    )
+
+
+@functools.cache
+def plant(n_substeps: int = 32) -> rollout.Plant:
+    """The LIP stepping plant of :func:`simulate_stepping` (one world, rollout engine).
+
+    One engine step is one stance and its touchdown: (2.14) integrated by fixed-step RK4
+    (``n_substeps`` steps) under the commanded constant CoP for the commanded stance time,
+    then the foot point moves by the ``step`` of the law re-evaluated at touchdown (the
+    engine's ``feedback``). The plant's clock counts stances.
+    """
+    if int(n_substeps) != n_substeps or n_substeps < 1:
+        raise ValueError(f"n_substeps must be an integer >= 1; got {n_substeps!r}")
+
+    def step(params, s, command, feedback, duration):
+        c, cd = _rk4_constant_cop(
+            s.c, s.cd, command.cop, params.omega, command.t_stance, int(n_substeps)
+        )
+        touchdown = feedback(StepObs(c, cd, s.foot, s.k))
+        return StepObs(c, cd, s.foot + touchdown.step, s.k + 1)
+
+    return rollout.Plant(
+        init=lambda params, x0: StepObs(*x0, jnp.zeros((), x0[0].dtype)),
+        step=step,
+        observe=lambda params, s: s,
+        time=lambda s: s.k,
+        n_steps=int,
+    )
+
+
+def _captured(params, obs):
+    return _norm(obs.c + obs.cd / params.omega - obs.foot) <= params.r_foot + params.tol
+
+
+@functools.cache
+def monitor() -> rollout.Monitor:
+    """Stepping outcomes: a world is captured once its ICP lies within ``r_foot + tol`` of the
+    stance foot point (at the start or after a touchdown); it then stops stepping."""
+
+    def update(params, m, obs, command, info, t, active):
+        done, n = m
+        done = done | (active & _captured(params, obs))
+        return (done, n + active.astype(jnp.int32)), jnp.ones((), bool)
+
+    def finalize(params, m, obs, t, duration):
+        xi = obs.c + obs.cd / params.omega
+        return SteppingResult(m[0], m[1], obs.c, obs.cd, obs.foot, xi)._asdict()
+
+    return rollout.Monitor(
+        init=lambda params, obs: (_captured(params, obs), jnp.zeros((), jnp.int32)),
+        update=update,
+        stopped=lambda params, m: m[0],
+        finalize=finalize,
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("n_steps", "n_substeps"))
+def _simulate(x0, params, *, n_steps, n_substeps):
+    law = greedy_stepping_law if params.plan is None else plan_stepping_law
+    run = rollout.batched(
+        plant(n_substeps), stateless(law), monitor(), float(n_steps), param_axes=0, n_steps=n_steps
+    )
+    return SteppingResult(**run(params, x0).outcomes)
 
 
 def simulate_stepping(
@@ -551,19 +638,23 @@ def simulate_stepping(
         check_param(t_stance, "plan.t_stance", batch, "nonnegative", core=1)
 
     dtype = jnp.result_type(c, cd, foot, *scalars, float)
-    n_world = int(np.prod(batch, dtype=np.int64))
+    n_world = math.prod(batch)
 
     def flat(x, tail=()):
         x = jnp.broadcast_to(jnp.asarray(x, dtype), batch + tail)
         return x.reshape((n_world,) + tail)
 
-    args = [flat(c, (2,)), flat(cd, (2,)), flat(foot, (2,))] + [flat(s) for s in scalars]
+    x0 = (flat(c, (2,)), flat(cd, (2,)), flat(foot, (2,)))
     flat_plan = None
     if plan is not None:
         flat_plan = SteppingPlan(
             flat(cop, (n_steps + 1, 2)), flat(step, (n_steps, 2)), flat(t_stance, (n_steps,))
         )
-    out = _simulate_batch(
-        *args, flat_plan, n_steps=n_steps, n_substeps=n_substeps, greedy=plan is None
-    )
+    params = StepParams(*(flat(s) for s in scalars), flat_plan)
+    if n_steps == 0:  # nothing to roll out: the capture test at the start
+        xi = x0[0] + x0[1] / params.omega[:, None]
+        done = _norm(xi - x0[2]) <= params.r_foot + params.tol
+        out = SteppingResult(done, jnp.zeros(done.shape, jnp.int32), *x0, xi)
+    else:
+        out = _simulate(x0, params, n_steps=n_steps, n_substeps=n_substeps)
     return SteppingResult(*(x.reshape(batch + x.shape[1:]) for x in out))

@@ -33,9 +33,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import lax
 
+from jaxloco import rollout
 from jaxloco._checks import batch_shape, check_param, check_trailing
+from jaxloco.protocol import Controller, stateless
 
 G = 9.81
 _EPS = 1e-12
@@ -44,6 +45,13 @@ _A_MAX = 1e6  # |a| clamp [1/s]: keeps u ~ a^4 finite in float32 at c_x = 0
 
 def _split(x):
     return x[..., 0], x[..., 1], x[..., 2], x[..., 3]
+
+
+def _stack(*cols):
+    """``jnp.stack(cols, -1)`` as a concatenation: under ``vmap`` it stays in the batch-first
+    layout (``stack`` is batched along a new leading axis plus a transpose)."""
+    cols = jnp.broadcast_arrays(*cols)
+    return jnp.concatenate([c[..., None] for c in cols], axis=-1)
 
 
 def _safe_div(num, den, eps=None):
@@ -85,7 +93,7 @@ def dynamics(x, u, g=G):
     x, g = _validate(x, g=g)
     u = check_param(u, "u", x.shape[:-1])
     c_x, c_z, cd_x, cd_z = _split(x)
-    return jnp.stack([cd_x, cd_z, c_x * u, c_z * u - g], axis=-1)
+    return _stack(cd_x, cd_z, c_x * u, c_z * u - g)
 
 
 def critical_height(x, g=G):
@@ -138,7 +146,7 @@ def height_trajectory(x, z_f, g=G):
     beta2 = 24.0 * r1 - 4.0 * r2 - 60.0 * r3
     beta3 = -12.5 * r1 + 2.5 * r2 + 30.0 * r3
     inv_c = _safe_div(1.0, c_x, _EPS)
-    return jnp.stack([z_f, beta1 * inv_c, beta2 * inv_c**2, beta3 * inv_c**3], axis=-1)
+    return _stack(z_f, beta1 * inv_c, beta2 * inv_c**2, beta3 * inv_c**3)
 
 
 def orbital_energy(c_x, cd_x, alpha, g=G):
@@ -277,7 +285,7 @@ def is_balanced(x_final, z_f, tolerance: BalanceTolerance = DEFAULT_TOLERANCE):
     the CoM falling (``c_z > 0`` throughout) and without pulling on the ground (``min u >=
     -tolerance.pull * g / z_f``), and the final state satisfies ``|c_x| <= 0.01`` m,
     ``|c_z - z_f| <= 0.01`` m, ``|cd_x| <= 0.05`` m/s, ``|cd_z| <= 0.05`` m/s (defaults).
-    This function checks the end-state part.
+    This function checks the end-state part; a non-finite state is not balanced.
 
     Args:
       x_final: ``(..., 4)`` final state.
@@ -295,48 +303,6 @@ def is_balanced(x_final, z_f, tolerance: BalanceTolerance = DEFAULT_TOLERANCE):
         & (jnp.abs(cd_x) <= tolerance.cd_x)
         & (jnp.abs(cd_z) <= tolerance.cd_z)
     )
-
-
-class SimulationResult(NamedTuple):
-    """Outcome of :func:`simulate`; fields shaped ``x0.shape[:-1]`` unless noted.
-
-    Every world is exactly one of: ``balanced``; failed (``fell`` or ``pulled``, possibly
-    both); ``undecided``.
-
-    Attributes:
-      balanced: reached the horizon, never fell or pulled, end state within tolerance.
-      final_state: ``(..., 4)`` state at the horizon (or where the rollout stopped).
-      finished: the horizon was reached within the step budget (False: stalled or fell).
-      fell: ``c_z <= 0``, ``|c_x| > 100 z_f``, a non-finite state, or ``|c| >
-        max_leg_length`` occurred.
-      pulled: the controller pulled on the ground (``min_u < -tolerance.pull g / z_f``).
-      undecided: neither balanced nor failed: no fall, no pull, but the end state is not
-        (yet) within tolerance or the step budget ran out. A longer horizon decides it.
-      time: physical time reached [s].
-      min_u: minimum of ``u`` seen (negative: the controller pulled on the ground).
-      min_c_z: minimum CoM height [m].
-      max_c_z: maximum CoM height [m].
-      peak_leg_force: maximum of ``u |c| / g``, the leg force in units of ``m g``.
-      max_leg_length: maximum ``|c|`` [m].
-      steps: fictitious-time steps taken.
-      trajectory: ``None``, or ``(t, x, u)`` decimated, shaped ``(..., K)``, ``(..., K, 4)``,
-        ``(..., K)`` when ``trajectory=True``.
-    """
-
-    balanced: jax.Array
-    final_state: jax.Array
-    finished: jax.Array
-    fell: jax.Array
-    pulled: jax.Array
-    undecided: jax.Array
-    time: jax.Array
-    min_u: jax.Array
-    min_c_z: jax.Array
-    max_c_z: jax.Array
-    peak_leg_force: jax.Array
-    max_leg_length: jax.Array
-    steps: jax.Array
-    trajectory: tuple | None = None
 
 
 _CONTROLLERS = ("clipped", "orbital_energy")
@@ -361,9 +327,12 @@ def closed_loop_control(x, z_f, g, controller: str, max_leg_force=None):
     else:
         raise ValueError(f"controller must be one of {_CONTROLLERS}; got {controller!r}")
     if max_leg_force is not None:
-        leg = jnp.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2)
-        u = jnp.minimum(u, max_leg_force * g / jnp.maximum(leg, 1e-6))
+        u = jnp.minimum(u, max_leg_force * g / jnp.maximum(_leg(x), 1e-6))
     return u
+
+
+def _leg(x):
+    return jnp.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2)
 
 
 def _time_scale(x, u, omega_f):
@@ -378,7 +347,7 @@ def _time_scale(x, u, omega_f):
     return jnp.sqrt(2.0 / (1.0 + lam * lam))
 
 
-def sundman_rk4_step(control_fn, x, t, h, duration, g, omega_f):
+def sundman_rk4_step(control_fn, x, t, h, duration, g, omega_f, u0=None):
     """One RK4 step in the rescaled time ``tau`` (see the module docstring) of size ``<= h``.
 
     The step is truncated so that the physical time ``t`` lands (to first order) on
@@ -389,17 +358,18 @@ def sundman_rk4_step(control_fn, x, t, h, duration, g, omega_f):
       control_fn: closed-loop input ``u(x)``, shaped ``x.shape[:-1]``.
       x: state ``(..., 4)``; t: physical time ``(...)``; h: fictitious-time step.
       duration: physical horizon [s]; g: gravity; omega_f: ``sqrt(g / z_f)``.
+      u0: ``control_fn(x)`` if already known (the first stage then reuses it).
 
     Returns:
       ``(x_new, t_new, u)`` with ``u`` the input at the step's start.
     """
 
-    def f(y):
-        u = control_fn(y)
+    def f(y, u=None):
+        u = control_fn(y) if u is None else u
         s = _time_scale(y, u, omega_f)
         return s[..., None] * dynamics(y, u, g), s, u
 
-    k1, s1, u1 = f(x)
+    k1, s1, u1 = f(x, u0)
     h = jnp.minimum(h, jnp.maximum(duration - t, 0.0) / s1)
     hx = h[..., None]
     k2, s2, _ = f(x + 0.5 * hx * k1)
@@ -415,14 +385,13 @@ def _rescale_horizontal(x):
     normal number.
 
     The closed loop and the time scale depend on them only through ``a = cd_x / c_x``, which
-    is lost when both underflow (after ~15 s at the fixed point in float32); a horizontal
+    is lost when both underflow (after ~15-20 s at the fixed point in float32); a horizontal
     state below ``1e-30`` m is zero for every tolerance, so rescaling changes no outcome.
     """
-    tiny = 1e8 * float(jnp.finfo(x.dtype).tiny)
-    small = jnp.maximum(jnp.abs(x[..., 0]), jnp.abs(x[..., 2])) < tiny
+    small = jnp.maximum(jnp.abs(x[..., 0]), jnp.abs(x[..., 2])) < 1e8 * jnp.finfo(x.dtype).tiny
     s = jnp.where(small, 2.0**50, 1.0).astype(x.dtype)
     one = jnp.ones_like(s)
-    return x * jnp.stack([s, one, s, one], axis=-1)
+    return x * _stack(s, one, s, one)
 
 
 def default_max_steps(duration: float, dt: float) -> int:
@@ -432,6 +401,181 @@ def default_max_steps(duration: float, dt: float) -> int:
     the budget covers the logarithmic extra cost of passes close to the foot.
     """
     return int(math.ceil(1.4 * duration / dt)) + 64
+
+
+class Params(NamedTuple):
+    """Parameters of one VHIP world for :func:`plant`, :func:`controller` and :func:`monitor`.
+
+    Attributes:
+      z_f: desired final CoM height [m].
+      g: gravity magnitude [m/s^2].
+      max_leg_force: leg-force limit in units of ``m g`` that saturates ``u``; ``None``: none
+        (traced when an array, so one program serves every limit).
+      max_leg_length: kinematic limit on ``|c|`` [m]; exceeding it is a fall; ``None``: none.
+    """
+
+    z_f: jax.Array | float
+    g: jax.Array | float = G
+    max_leg_force: jax.Array | float | None = None
+    max_leg_length: jax.Array | float | None = None
+
+
+@functools.cache
+def plant(dt: float = 0.01) -> rollout.Plant:
+    """The pure-JAX VHIP plant of :func:`simulate` on the rollout engine (one world).
+
+    State ``(x, t)``; observation ``x``; each step is one :func:`sundman_rk4_step` of
+    fictitious size ``dt`` that re-evaluates the controller at every RK4 stage and is
+    truncated onto the horizon. ``(c_x, cd_x)`` are kept out of float underflow (a pure
+    rescaling that changes no input, see :func:`simulate`).
+    """
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"dt must be finite and > 0; got {dt}")
+
+    def step(params, s, command, feedback, duration):
+        omega_f = jnp.sqrt(params.g / params.z_f)
+        x, t, _ = sundman_rk4_step(feedback, *s, dt, duration, params.g, omega_f, command)
+        return _rescale_horizontal(x), t
+
+    return rollout.Plant(
+        init=lambda params, x0: (x0, jnp.zeros((), x0.dtype)),
+        step=step,
+        observe=lambda params, s: s[0],
+        time=lambda s: s[1],
+        n_steps=lambda duration: default_max_steps(duration, dt),
+    )
+
+
+def _law(name, params, x):
+    return closed_loop_control(x, params.z_f, params.g, name, params.max_leg_force)
+
+
+@functools.cache
+def controller(name: str = "clipped") -> Controller:
+    """``"clipped"`` (4.22) or ``"orbital_energy"`` (4.20) as a protocol controller.
+
+    A memoryless law of :class:`Params` and the state ``x`` (saturated by
+    ``params.max_leg_force``), lifted by :func:`jaxloco.protocol.stateless`.
+    """
+    if name not in _CONTROLLERS:
+        raise ValueError(f"controller must be one of {_CONTROLLERS}; got {name!r}")
+    return stateless(functools.partial(_law, name))
+
+
+class _Carry(NamedTuple):
+    fell: jax.Array
+    min_u: jax.Array
+    min_c_z: jax.Array
+    max_c_z: jax.Array
+    peak_leg_force: jax.Array
+    max_leg_length: jax.Array
+    leg: jax.Array  # |c| of the state kept after the last step
+    steps: jax.Array
+
+
+@functools.cache
+def monitor(tolerance: BalanceTolerance = DEFAULT_TOLERANCE) -> rollout.Monitor:
+    """The outcome monitor of :func:`simulate` (the fields of :class:`SimulationResult`).
+
+    A world falls at ``c_z <= 0``, ``|c_x| > 100 z_f``, a non-finite state or ``|c| >
+    params.max_leg_length``; it pulled if ``min u < -tolerance.pull g / z_f``; it balanced
+    if it reached the horizon without either and :func:`is_balanced` holds at the end;
+    otherwise it is undecided.
+    """
+
+    def bad_state(params, x):
+        bad = ~jnp.all(jnp.isfinite(x)) | (x[1] <= 0.0)
+        if params.max_leg_length is not None:
+            bad |= _leg(x) > params.max_leg_length
+        return bad
+
+    def init(params, x):
+        inf = jnp.asarray(jnp.inf, x.dtype)
+        leg = _leg(x)
+        steps = jnp.zeros((), jnp.int32)
+        return _Carry(bad_state(params, x), inf, x[1], x[1], -inf, leg, leg, steps)
+
+    def update(params, m, x, u, info, t, active):
+        bad = bad_state(params, x) | (jnp.abs(x[0]) > 100.0 * params.z_f)
+        keep = active & ~bad
+        leg = jnp.where(keep, _leg(x), m.leg)
+        m = _Carry(
+            fell=m.fell | (active & bad),
+            min_u=jnp.where(active, jnp.minimum(m.min_u, u), m.min_u),
+            min_c_z=jnp.where(active, jnp.minimum(m.min_c_z, x[1]), m.min_c_z),
+            max_c_z=jnp.where(keep, jnp.maximum(m.max_c_z, x[1]), m.max_c_z),
+            peak_leg_force=jnp.where(
+                active, jnp.maximum(m.peak_leg_force, u * leg / params.g), m.peak_leg_force
+            ),
+            max_leg_length=jnp.where(keep, jnp.maximum(m.max_leg_length, leg), m.max_leg_length),
+            leg=leg,
+            steps=m.steps + active.astype(jnp.int32),
+        )
+        return m, ~bad
+
+    def finalize(params, m, x, t, duration):
+        finished = (t >= duration * (1.0 - 1e-6)) & ~m.fell
+        pulled = m.min_u < -tolerance.pull * params.g / params.z_f
+        balanced = finished & ~pulled & is_balanced(x, params.z_f, tolerance)
+        return {
+            "balanced": balanced,
+            "final_state": x,
+            "finished": finished,
+            "fell": m.fell,
+            "pulled": pulled,
+            "undecided": ~(balanced | m.fell | pulled),
+            "time": t,
+            "min_u": m.min_u,
+            "min_c_z": m.min_c_z,
+            "max_c_z": m.max_c_z,
+            "peak_leg_force": m.peak_leg_force,
+            "max_leg_length": m.max_leg_length,
+            "steps": m.steps,
+        }
+
+    return rollout.Monitor(init, update, lambda params, m: m.fell, finalize)
+
+
+class SimulationResult(NamedTuple):
+    """Outcome of :func:`simulate`; fields shaped ``x0.shape[:-1]`` unless noted.
+
+    Every world is exactly one of: ``balanced``; failed (``fell`` or ``pulled``, possibly
+    both); ``undecided``.
+
+    Attributes:
+      balanced: reached the horizon, never fell or pulled, end state within tolerance.
+      final_state: ``(..., 4)`` state at the horizon (or where the rollout stopped).
+      finished: the horizon was reached within the step budget (False: stalled or fell).
+      fell: ``c_z <= 0``, ``|c_x| > 100 z_f``, a non-finite state, or ``|c| >
+        max_leg_length`` occurred.
+      pulled: the controller pulled on the ground (``min_u < -tolerance.pull g / z_f``).
+      undecided: neither balanced nor failed: no fall, no pull, but the end state is not
+        (yet) within tolerance or the step budget ran out. A longer horizon decides it.
+      time: physical time reached [s].
+      min_u: minimum of ``u`` seen (negative: the controller pulled on the ground).
+      min_c_z: minimum CoM height [m].
+      max_c_z: maximum CoM height [m].
+      peak_leg_force: maximum of ``u |c| / g``, the leg force in units of ``m g``.
+      max_leg_length: maximum ``|c|`` [m].
+      steps: fictitious-time steps taken.
+      trajectory: ``None``, or ``(t, x, u)`` every ``decimation`` steps from ``t = 0``,
+        shaped ``(..., K)``, ``(..., K, 4)``, ``(..., K)`` when ``trajectory=True``.
+    """
+
+    balanced: jax.Array
+    final_state: jax.Array
+    finished: jax.Array
+    fell: jax.Array
+    pulled: jax.Array
+    undecided: jax.Array
+    time: jax.Array
+    min_u: jax.Array
+    min_c_z: jax.Array
+    max_c_z: jax.Array
+    peak_leg_force: jax.Array
+    max_leg_length: jax.Array
+    steps: jax.Array
+    trajectory: tuple | None = None
 
 
 def simulate(
@@ -448,7 +592,7 @@ def simulate(
     tolerance: BalanceTolerance = DEFAULT_TOLERANCE,
     max_leg_force=None,
     max_leg_length=None,
-    unroll: int = 4,
+    unroll: int = 1,
 ) -> SimulationResult:
     """Batched closed-loop rollouts of the VHIP under an orbital-energy controller.
 
@@ -460,7 +604,8 @@ def simulate(
     :func:`is_balanced`; a world that neither balanced nor fell nor pulled is ``undecided``
     (typically one still on its way down a high cubic: a longer horizon decides it). With
     ``max_leg_force`` (units of ``m g``) the input is saturated; with ``max_leg_length``
-    [m], exceeding it counts as a fall (kinematic limit).
+    [m], exceeding it counts as a fall (kinematic limit). The rollout is the engine of
+    :mod:`jaxloco.rollout` on :func:`plant`, :func:`controller` and :func:`monitor`.
 
     Args:
       x0: initial states ``(..., 4)``.
@@ -476,7 +621,8 @@ def simulate(
       max_leg_force: leg-force limit in units of ``m g``, a number > 0; ``None`` or ``inf``:
         no limit.
       max_leg_length: limit on ``|c|`` [m], a number > 0; ``None`` or ``inf``: no limit.
-      unroll: scan unroll factor (speed only).
+      unroll: scan unroll factor (speed only; on the CPU 1 is fastest, larger factors
+        let XLA duplicate work across the unrolled steps).
 
     Returns:
       a :class:`SimulationResult`.
@@ -485,41 +631,60 @@ def simulate(
       ValueError: bad shapes (see the module's broadcasting rule), non-finite states,
         ``z_f``/``g`` <= 0, or an option that is non-finite, out of range or not a number.
     """
-    if controller not in _CONTROLLERS:
-        raise ValueError(f"controller must be one of {_CONTROLLERS}; got {controller!r}")
+    ctrl = controller
+    if ctrl not in _CONTROLLERS:
+        raise ValueError(f"controller must be one of {_CONTROLLERS}; got {ctrl!r}")
     x0, z_f, g = _validate(x0, z_f=z_f, g=g)
     duration = _option(duration, "duration")
     dt = _option(dt, "dt")
     if dt > duration:
         raise ValueError(f"dt must be <= duration; got dt={dt}, duration={duration}")
     max_steps = default_max_steps(duration, dt) if max_steps is None else max_steps
-    max_steps, decimation, unroll = (
-        _count(v, k)
-        for k, v in (("max_steps", max_steps), ("decimation", decimation), ("unroll", unroll))
-    )
-    tolerance = BalanceTolerance(
+    counts = {"max_steps": max_steps, "decimation": decimation, "unroll": unroll}
+    max_steps, decimation, unroll = (_count(v, k) for k, v in counts.items())
+    tol = BalanceTolerance(
         *(_option(v, f"tolerance.{k}", 0.0) for k, v in tolerance._asdict().items())
     )
     dtype = x0.dtype if jnp.issubdtype(x0.dtype, jnp.floating) else jnp.float32
-    x0 = x0.astype(dtype)
     batch = x0.shape[:-1]
-    z_f = jnp.broadcast_to(jnp.asarray(z_f, dtype), batch)
-    g = jnp.broadcast_to(jnp.asarray(g, dtype), batch)
-    return _simulate(
-        x0,
-        z_f,
-        g,
-        controller,
-        dt,
+    n = math.prod(batch)
+
+    def per_world(v):  # shared scalars stay shared (param_axes None)
+        v = jnp.asarray(v, dtype)
+        return (v, None) if v.ndim == 0 else (jnp.broadcast_to(v, batch).reshape(n), 0)
+
+    limits = [_limit(max_leg_force, "max_leg_force"), _limit(max_leg_length, "max_leg_length")]
+    (z_f, z_ax), (g, g_ax) = per_world(z_f), per_world(g)
+    limits = [None if v is None else jnp.asarray(v, dtype) for v in limits]
+    params, axes = Params(z_f, g, *limits), Params(z_ax, g_ax, None, None)
+    static = (ctrl, dt, duration, max_steps, bool(trajectory), decimation, tol, unroll, axes)
+    out = _simulate(x0.astype(dtype).reshape(n, 4), params, *static)
+    return jax.tree.map(lambda a: a.reshape(batch + a.shape[1:]), out)
+
+
+@functools.partial(jax.jit, static_argnums=tuple(range(2, 11)))
+def _simulate(x0, params, ctrl, dt, duration, n_steps, trajectory, decimation, tol, unroll, axes):
+    run = rollout.batched(
+        plant(dt),
+        controller(ctrl),
+        monitor(tol),
         duration,
-        max_steps,
-        bool(trajectory),
-        decimation,
-        tolerance,
-        _limit(max_leg_force, "max_leg_force"),
-        _limit(max_leg_length, "max_leg_length"),
-        unroll,
+        param_axes=axes,
+        n_steps=n_steps,
+        trajectory=trajectory,
+        decimation=decimation,
+        unroll=unroll,
     )
+    res = run(params, x0)
+    traj = None
+    if trajectory:
+        t = jnp.concatenate([jnp.zeros_like(res.trajectory.t[:, :1]), res.trajectory.t], 1)
+        xs = jnp.concatenate([x0[:, None], res.trajectory.obs], 1)
+        z_f, g = (
+            v if a is None else v[:, None] for v, a in ((params.z_f, axes.z_f), (params.g, axes.g))
+        )
+        traj = (t, xs, closed_loop_control(xs, z_f, g, ctrl, params.max_leg_force))
+    return SimulationResult(**res.outcomes, trajectory=traj)
 
 
 def _option(v, name: str, low: float | None = None) -> float:
@@ -527,8 +692,7 @@ def _option(v, name: str, low: float | None = None) -> float:
     if np.ndim(v) != 0 or isinstance(v, jax.core.Tracer):
         raise ValueError(f"{name} must be a real number; got {v!r}")
     v = float(v)
-    ok = math.isfinite(v) and (v > 0 if low is None else v >= low)
-    if not ok:
+    if not (math.isfinite(v) and (v > 0 if low is None else v >= low)):
         raise ValueError(
             f"{name} must be finite and {'> 0' if low is None else f'>= {low}'}; got {v}"
         )
@@ -548,115 +712,6 @@ def _limit(v, name: str) -> float | None:
     return _option(v, name)
 
 
-@functools.partial(jax.jit, static_argnums=tuple(range(3, 13)))
-def _simulate(
-    x0,
-    z_f,
-    g,
-    controller,
-    dt,
-    duration,
-    max_steps,
-    trajectory,
-    decimation,
-    tolerance,
-    max_leg_force,
-    max_leg_length,
-    unroll,
-):
-    dtype = x0.dtype
-    omega_f = jnp.sqrt(g / z_f)
-    batch = x0.shape[:-1]
-    inf = jnp.asarray(jnp.inf, dtype)
-    h = jnp.full(batch, dt, dtype)
-    escape = 100.0 * z_f
-
-    def leg_length(x):
-        return jnp.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2)
-
-    def control(y):
-        return closed_loop_control(y, z_f, g, controller, max_leg_force)
-
-    def step(carry, _):
-        x, t, fell, min_u, min_cz, max_cz, peak_f, max_leg, n = carry
-        active = (t < duration * (1.0 - 1e-7)) & ~fell
-        x_new, t_new, u = sundman_rk4_step(control, x, t, h, duration, g, omega_f)
-        x_new = _rescale_horizontal(x_new)
-        bad = ~jnp.all(jnp.isfinite(x_new), axis=-1) | (x_new[..., 1] <= 0.0)
-        bad |= jnp.abs(x_new[..., 0]) > escape
-        if max_leg_length is not None:
-            bad |= leg_length(x_new) > max_leg_length
-        fell = fell | (active & bad)
-        keep = active & ~bad
-        x = jnp.where(keep[..., None], x_new, x)
-        t = jnp.where(keep, t_new, t)
-        min_u = jnp.where(active, jnp.minimum(min_u, u), min_u)
-        min_cz = jnp.where(active, jnp.minimum(min_cz, x_new[..., 1]), min_cz)
-        max_cz = jnp.where(keep, jnp.maximum(max_cz, x[..., 1]), max_cz)
-        leg = leg_length(x)
-        peak_f = jnp.where(active, jnp.maximum(peak_f, u * leg / g), peak_f)
-        max_leg = jnp.where(keep, jnp.maximum(max_leg, leg), max_leg)
-        n = n + active.astype(jnp.int32)
-        out = (t, x, u) if trajectory else None
-        return (x, t, fell, min_u, min_cz, max_cz, peak_f, max_leg, n), out
-
-    carry0 = (
-        x0,
-        jnp.zeros(batch, dtype),
-        ~jnp.all(jnp.isfinite(x0), axis=-1) | (x0[..., 1] <= 0.0),
-        jnp.full(batch, inf),
-        x0[..., 1],
-        x0[..., 1],
-        jnp.full(batch, -inf),
-        leg_length(x0),
-        jnp.zeros(batch, jnp.int32),
-    )
-    if trajectory:
-        n_outer = -(-max_steps // decimation)
-
-        def outer(carry, _):
-            carry, _ = lax.scan(
-                step, carry, None, length=decimation, unroll=min(unroll, decimation)
-            )
-            x, t = carry[0], carry[1]
-            u = closed_loop_control(x, z_f, g, controller, max_leg_force)
-            return carry, (t, x, u)
-
-        carry, (ts, xs, us) = lax.scan(outer, carry0, None, length=n_outer)
-        u0 = closed_loop_control(x0, z_f, g, controller, max_leg_force)
-        ts = jnp.concatenate([jnp.zeros((1,) + batch, dtype), ts])
-        xs = jnp.concatenate([x0[None], xs])
-        us = jnp.concatenate([u0[None], us])
-        traj = (
-            jnp.moveaxis(ts, 0, -1),
-            jnp.moveaxis(xs, 0, -2),
-            jnp.moveaxis(us, 0, -1),
-        )
-    else:
-        carry, _ = lax.scan(step, carry0, None, length=max_steps, unroll=unroll)
-        traj = None
-    x, t, fell, min_u, min_cz, max_cz, peak_f, max_leg, n = carry
-    finished = (t >= duration * (1.0 - 1e-6)) & ~fell
-    pulled = min_u < -tolerance.pull * g / z_f
-    balanced = finished & ~pulled & is_balanced(x, z_f, tolerance)
-    return SimulationResult(
-        balanced=balanced,
-        final_state=x,
-        finished=finished,
-        fell=fell,
-        pulled=pulled,
-        undecided=~(balanced | fell | pulled),
-        time=t,
-        min_u=min_u,
-        min_c_z=min_cz,
-        max_c_z=max_cz,
-        peak_leg_force=peak_f,
-        max_leg_length=max_leg,
-        steps=n,
-        trajectory=traj,
-    )
-
-
 def velocity_ratio_closed_form(clipped: bool) -> float:
     """Lower horizontal-velocity limit ``-a / sqrt(g / z_f)`` at ``c_z0 = z_f``, ``cd_z0 = 0``.
 
@@ -671,6 +726,7 @@ __all__ = [
     "G",
     "BalanceTolerance",
     "DEFAULT_TOLERANCE",
+    "Params",
     "SimulationResult",
     "dynamics",
     "critical_height",
@@ -679,9 +735,13 @@ __all__ = [
     "orbital_energy_control",
     "clipped_control",
     "closed_loop_control",
+    "controller",
+    "roa_margin",
     "sundman_rk4_step",
     "in_region_of_attraction",
     "is_balanced",
+    "monitor",
+    "plant",
     "simulate",
     "default_max_steps",
     "velocity_ratio_closed_form",
