@@ -20,6 +20,7 @@ LIP laws and learned policies all have this shape; :func:`stateless` lifts a mem
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
@@ -50,7 +51,10 @@ def _no_state(params, obs):
     return ()
 
 
-class _Stateless(NamedTuple):
+@dataclasses.dataclass(frozen=True)
+class _Stateless:
+    # A frozen dataclass, not a NamedTuple: hashable and equal by ``law`` (a static jit
+    # argument), and weakly referenceable, so ``jax.jit(controller.step)`` works.
     law: Callable
 
     def __call__(self, params, cstate, obs):
