@@ -36,7 +36,7 @@ import jaxloco
 from jaxloco import robot as rb
 from jaxloco.commands._common import bounded_int, positive_float, write_json
 from jaxloco.control import RealtimeTick
-from jaxloco.control import export as ex
+from jaxloco.control import artifact as ex
 from jaxloco.control.balance import StandingController
 from jaxloco.control.realtime import run_mujoco
 

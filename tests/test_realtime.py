@@ -20,7 +20,7 @@ pytest.importorskip("iree.runtime")
 pytest.importorskip("iree.compiler")
 
 from jaxloco import robot as rb  # noqa: E402
-from jaxloco.control import export as ex  # noqa: E402
+from jaxloco.control import artifact as ex  # noqa: E402
 from jaxloco.control import realtime as rt  # noqa: E402
 from jaxloco.control.balance import StandingController  # noqa: E402
 

@@ -4,11 +4,15 @@ Modules: :mod:`~jaxloco.control.tasks` (motion tasks, 3.3.1),
 :mod:`~jaxloco.control.contacts` (contact model, 3.3.2),
 :mod:`~jaxloco.control.momentum` (the QP, 3.3.3), :mod:`~jaxloco.control.obs` (what a robot
 world shows its controller), :mod:`~jaxloco.control.balance` (standing/push recovery
-controller, 3.4.2-3.4.3), :mod:`~jaxloco.control.push` (push-recovery bounds). The
+controller, 3.4.2-3.4.3), :mod:`~jaxloco.control.push` (push-recovery bounds),
+:mod:`~jaxloco.control.artifact` (:func:`export`: a tick as StableHLO) and
+:mod:`~jaxloco.control.realtime` (:class:`RealtimeTick`: that tick compiled by IREE,
+``docs/realtime.md``). The
 controllers follow :mod:`jaxloco.protocol`; :mod:`jaxloco.sim` drives them in MJX. See
 ``docs/control.md``.
 """
 
+from jaxloco.control.artifact import export
 from jaxloco.control.balance import (
     ControllerState,
     StandingController,
@@ -20,6 +24,7 @@ from jaxloco.control.contacts import CORNER_SITES, corner_positions
 from jaxloco.control.momentum import MomentumQP, QPInfo
 from jaxloco.control.obs import RobotObs, observe, robot_data
 from jaxloco.control.push import edge_distance, lip_max_impulse
+from jaxloco.control.realtime import RealtimeTick
 from jaxloco.control.tasks import MotionTask
 
 __all__ = [
@@ -28,6 +33,7 @@ __all__ = [
     "MomentumQP",
     "MotionTask",
     "QPInfo",
+    "RealtimeTick",
     "RobotObs",
     "StandingController",
     "StandingParams",
@@ -35,6 +41,7 @@ __all__ = [
     "corner_positions",
     "desired_momentum_rate",
     "edge_distance",
+    "export",
     "lip_max_impulse",
     "observe",
     "robot_data",

@@ -1,6 +1,6 @@
 """A controller tick from a plain process: the exported StableHLO compiled ahead of time.
 
-:class:`RealtimeTick` loads an artifact folder of :func:`jaxloco.control.export.export`,
+:class:`RealtimeTick` loads an artifact folder of :func:`jaxloco.control.export`,
 compiles its StableHLO once with IREE (``iree-base-compiler``: target ``llvm-cpu`` with the
 host's CPU features) and runs it on IREE's single-threaded ``local-sync`` driver
 (``iree-base-runtime``): no thread pool, no asynchronous queue, the tick runs on the
@@ -16,13 +16,16 @@ allocates what IREE allocates for its outputs. See ``docs/realtime.md``.
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
+import os
+import platform
 from collections.abc import Callable
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
-from jaxloco.control.export import load_init_state, read_manifest
+from jaxloco.control.artifact import load_init_state, read_manifest
 
 try:
     import iree.compiler as _ireec
@@ -46,7 +49,7 @@ def compile_artifact(path, *, target_cpu: str = "host") -> bytes:
     """The IREE VM flatbuffer of an artifact's StableHLO (llvm-cpu, ``target_cpu``).
 
     Args:
-      path: an artifact folder of :func:`jaxloco.control.export.export`.
+      path: an artifact folder of :func:`jaxloco.control.export`.
       target_cpu: LLVM CPU name (``"host"``: this machine's CPU and features).
     """
     _require_iree()
@@ -61,6 +64,48 @@ def compile_artifact(path, *, target_cpu: str = "host") -> bytes:
         input_type="stablehlo",
         extra_args=[f"--iree-llvmcpu-target-cpu={target_cpu}"],
     )
+
+
+def _host_cpu_id() -> str:
+    """This machine's CPU model and feature flags (what ``target_cpu="host"`` compiles for)."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor() or platform.machine()
+    keep = [ln for ln in lines if ln.startswith(("model name", "flags", "Features"))]
+    return "\n".join(sorted(set(keep))) or platform.machine()
+
+
+def cached_vmfb(path, *, target_cpu: str = "host") -> bytes:
+    """:func:`compile_artifact`'s module, cached in the artifact folder.
+
+    The cache file ``compiled/<key>.vmfb`` is keyed by the StableHLO module, the IREE
+    version, ``target_cpu`` and (for ``"host"``) this CPU's model and features, so a copy
+    of the folder on another machine compiles again. An unwritable folder is not cached.
+    """
+    _require_iree()
+    path = Path(path)
+    manifest = read_manifest(path)
+    source = path / manifest["files"]["stablehlo"]
+    if not source.is_file():
+        raise ValueError(f"{str(path)!r}: the StableHLO module {source.name!r} is missing")
+    key = hashlib.sha256(source.read_bytes())
+    key.update(importlib.metadata.version("iree-base-compiler").encode())
+    key.update(target_cpu.encode())
+    if target_cpu == "host":
+        key.update(_host_cpu_id().encode())
+    file = path / "compiled" / f"{key.hexdigest()[:24]}.vmfb"
+    if file.is_file():
+        return file.read_bytes()
+    vmfb = compile_artifact(path, target_cpu=target_cpu)
+    try:
+        file.parent.mkdir(exist_ok=True)
+        tmp = file.with_suffix(f".tmp{os.getpid()}")
+        tmp.write_bytes(vmfb)
+        os.replace(tmp, file)
+    except OSError:
+        pass
+    return vmfb
 
 
 def _element_type(dtype: np.dtype):
@@ -88,8 +133,10 @@ class RealtimeTick:
     copy them to keep them.
 
     Args:
-      path: an artifact folder written by :func:`jaxloco.control.export.export`.
+      path: an artifact folder written by :func:`jaxloco.control.export`.
       target_cpu: LLVM CPU to compile for (``"host"``: this machine).
+      cache: reuse (or store) the compiled module in the artifact folder
+        (:func:`cached_vmfb`); ``False`` compiles every time.
       vmfb: an already compiled module (:func:`compile_artifact`'s bytes) to skip compiling.
 
     Raises:
@@ -98,19 +145,27 @@ class RealtimeTick:
       ImportError: IREE is not installed.
     """
 
-    def __init__(self, path, *, target_cpu: str = "host", vmfb: bytes | None = None):
+    def __init__(
+        self, path, *, target_cpu: str = "host", cache: bool = True, vmfb: bytes | None = None
+    ):
         _require_iree()
         self.path = Path(path)
         self.manifest = read_manifest(self.path)
         specs_in, specs_out = self.manifest["inputs"], self.manifest["outputs"]
         self._state_specs = [s for s in specs_in if s["role"] == "state"]
+        # Inputs the module kept (jax.export drops unused ones; an unused one is still
+        # checked and accepted).
+        self._in_module = [bool(s.get("in_module", True)) for s in specs_in]
         self._input_specs = [s for s in specs_in if s["role"] == "input"]
         if specs_in[: len(self._state_specs)] != self._state_specs:
             raise ValueError(f"{str(self.path)!r}: state inputs must come first")
-        if specs_out[: len(self._state_specs)] != self._state_specs:
+        sig = [(s["name"], s["shape"], s["dtype"]) for s in specs_out[: len(self._state_specs)]]
+        if sig != [(s["name"], s["shape"], s["dtype"]) for s in self._state_specs]:
             raise ValueError(f"{str(self.path)!r}: state outputs must match state inputs")
         self._init_state = load_init_state(self.path, self.manifest)
-        self.vmfb = compile_artifact(self.path, target_cpu=target_cpu) if vmfb is None else vmfb
+        if vmfb is None:
+            vmfb = (cached_vmfb if cache else compile_artifact)(self.path, target_cpu=target_cpu)
+        self.vmfb = vmfb
         self.vmfb_sha256 = hashlib.sha256(self.vmfb).hexdigest()
 
         self._config = _ireert.Config(DRIVER)
@@ -125,6 +180,8 @@ class RealtimeTick:
             raise ValueError(f"{str(self.path)!r}: the compiled module has no 'main'")
 
         self.input_names = tuple(s["name"] for s in self._input_specs)
+        self._n_state_specs = len(self._state_specs)
+        self._n_args = sum(self._in_module)
         self._in_shapes = [tuple(s["shape"]) for s in self._input_specs]
         self._in_dtypes = [np.dtype(s["dtype"]) for s in self._input_specs]
         # One buffer per input for the object's lifetime, and a NumPy view of its memory.
@@ -133,7 +190,8 @@ class RealtimeTick:
             view, mapped, array = self._host_visible(np.zeros(shape, dtype))
             self._in_views.append(array)
             self._in_maps.append(mapped)
-            self._in_refs.append(view.ref)
+            if self._in_module[self._n_state_specs + len(self._in_views) - 1]:
+                self._in_refs.append(view.ref)
         self._n_state = len(self._state_specs)
         self._n_out = len(specs_out)
         self._out_specs = specs_out
@@ -221,9 +279,10 @@ class RealtimeTick:
                 self._checked(spec, x)
         for dst, x in zip(self._in_views, inputs, strict=True):
             dst[...] = x
-        args = _ireert.VmVariantList(self._n_state + len(self._in_refs))
-        for ref in self._state_refs:
-            args.push_ref(ref)
+        args = _ireert.VmVariantList(self._n_args)
+        for ref, kept in zip(self._state_refs, self._in_module, strict=False):
+            if kept:
+                args.push_ref(ref)
         for ref in self._in_refs:
             args.push_ref(ref)
         rets = _ireert.VmVariantList(self._n_out)
@@ -309,4 +368,4 @@ def run_mujoco(
     return out
 
 
-__all__ = ["RealtimeTick", "compile_artifact", "run_mujoco"]
+__all__ = ["RealtimeTick", "cached_vmfb", "compile_artifact", "run_mujoco"]

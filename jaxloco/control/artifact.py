@@ -19,9 +19,12 @@ Its flattened inputs and outputs are recorded in the manifest (name, role, shape
 so a runtime needs neither jaxloco nor the controller's pytree classes.
 
 XLA's CPU backend calls LAPACK for ``cholesky`` and ``triangular_solve``; those custom
-calls exist only inside XLA, so the exported tick evaluates the controller's jaxpr with
-both primitives replaced by loops of plain StableHLO ops (a column Cholesky-Crout
-factorisation and forward/back substitution), which any StableHLO compiler accepts.
+calls exist only inside XLA, so the exported tick evaluates the controller's jaxpr
+(:func:`lapack_free`) with both primitives replaced by loops of plain StableHLO ops (a
+column Cholesky-Crout factorisation and forward/back substitution). The same pass folds
+what depends on the baked-in parameters only, and rewrites the patterns IREE 3.14 does not
+compile: scatters of one window (as dynamic slice updates), stacks (as selects) and
+operations on zero-size arrays (the tendon terms of a model without tendons).
 """
 
 from __future__ import annotations
@@ -252,8 +255,14 @@ def _eval(jaxpr, consts, *args):
         inline = _inline_jaxpr(eqn)
         info = eqn.source_info
         with _source_info.user_context(info.traceback, name_stack=info.name_stack):
-            emptied = _empty(eqn, *invals) if _has_empty(eqn) else None
-            if emptied is not None:
+            if not any(isinstance(x, jax.core.Tracer) for x in invals):
+                # Folded here: IREE 3.14 fails on dispatches of constants only (the
+                # contact bounds of baked-in parameters).
+                with jax.ensure_compile_time_eval(), eqn.ctx.manager:
+                    outs = eqn.primitive.bind(*invals, **eqn.primitive.get_bind_params(eqn.params))
+                if not eqn.primitive.multiple_results:
+                    outs = [outs]
+            elif _has_empty(eqn) and (emptied := _empty(eqn, *invals)) is not None:
                 outs = [emptied]
             elif name in _REPLACED:
                 outs = [_REPLACED[name](eqn, *invals)]
@@ -274,9 +283,11 @@ def _eval(jaxpr, consts, *args):
 def lapack_free(fun: Callable) -> Callable:
     """``fun`` with ``cholesky`` and ``triangular_solve`` computed by plain StableHLO loops.
 
-    The result is jittable and traceable like ``fun`` (same pytrees in and out); its
-    numbers equal ``fun``'s up to floating-point rounding (non-positive-definite inputs
-    give NaN entries, as LAPACK's do).
+    Also folds operations on constants only and rewrites one-window scatters, stacks and
+    zero-size operations (see the module docstring). The result is jittable and traceable
+    like ``fun`` (same pytrees in and out); its numbers equal ``fun``'s up to
+    floating-point rounding (non-positive-definite inputs give NaN entries, as LAPACK's
+    do).
     """
 
     def wrapped(*args):
@@ -449,6 +460,10 @@ def export(
     )
     if with_info:
         outputs += _leaf_specs(out_shape[2], "info", "info")
+    # jax.export drops unused arguments from the module (the standing tick ignores time).
+    kept = set(exported.module_kept_var_idx)
+    for i, spec in enumerate(inputs):
+        spec["in_module"] = i in kept
     if len(outputs) != len(exported.out_avals):
         raise ValueError("exported outputs do not match the tick's signature")
     manifest = {
