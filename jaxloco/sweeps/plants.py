@@ -102,41 +102,13 @@ def vhip_switch_controller(params, x):
 # ----------------------------------------------------------------------------------- plants
 
 
-@functools.cache
 def vhip_jax_plant(dt: float = JAX_DT) -> Plant:
-    """Pure-JAX VHIP plant: RK4 in Sundman-rescaled time, the method of :func:`vhip.simulate`.
+    """Pure-JAX VHIP plant: :func:`jaxloco.vhip.plant`, the Sundman RK4 of :func:`vhip.simulate`.
 
-    One :func:`jaxloco.vhip.sundman_rk4_step` per step (the policy is evaluated at every RK4
+    One :func:`jaxloco.vhip.sundman_rk4_step` per step (the law is evaluated at every RK4
     stage); steps are truncated so the physical time lands on the horizon. State: ``(x, t)``.
     """
-    if not dt > 0:
-        raise ValueError(f"dt must be > 0; got {dt}")
-
-    def init(params, x0):
-        return x0, jnp.zeros((), x0.dtype)
-
-    def step(params, s, command, feedback, duration):
-        # Continuous feedback: the law is re-evaluated at every RK4 stage; at the first
-        # stage (the step's start state itself) its value is the engine's ``command``.
-        x, t = s
-
-        def law(y):
-            return command if y is x else feedback(y)
-
-        omega_f = jnp.sqrt(params.g / params.z_f)
-        x, t, _ = vhip.sundman_rk4_step(law, x, t, dt, duration, params.g, omega_f)
-        return x, t
-
-    def observe(params, s):
-        return s[0]
-
-    def time(s):
-        return s[1]
-
-    def n_steps(duration):
-        return vhip.default_max_steps(duration, dt)
-
-    return Plant(init, step, observe, time, n_steps)
+    return vhip.plant(float(dt))
 
 
 def _load(path, timestep, integrator):
@@ -211,93 +183,44 @@ def vhip_plant(backend: str, dt: float | None = None, substeps: int | None = Non
 # ---------------------------------------------------------------------------------- monitor
 
 
-class _VhipCarry(NamedTuple):
-    fell: jax.Array
-    min_u: jax.Array
-    min_c_z: jax.Array
-    max_c_z: jax.Array
-    peak_leg_force: jax.Array
-    max_leg_length: jax.Array
-    t_outside: jax.Array  # last time the state was outside the balance tolerance
-    steps: jax.Array
-
-
-def _leg(x):
-    return jnp.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2)
-
-
 @functools.cache
 def vhip_monitor(tolerance: vhip.BalanceTolerance = vhip.DEFAULT_TOLERANCE) -> Monitor:
-    """Outcome monitor with the definition of "balanced" of :func:`vhip.simulate`.
+    """:func:`jaxloco.vhip.monitor` (the outcomes of :func:`vhip.simulate`) plus the time to
+    converge, one number per world (a table row).
 
     Balanced: the horizon was reached without falling (``c_z <= 0``, ``|c_x| > 100 z_f``, a
     non-finite state, or ``|c| > max_leg_length``), without pulling (``min u >= -pull g /
-    z_f``), and :func:`vhip.is_balanced` holds at the end. Undecided: it neither fell nor
-    pulled but had not settled by the horizon (or the step budget); a longer horizon decides
-    it. Outcomes per world: ``balanced``, ``undecided``, ``time_to_converge`` (last time
-    outside the tolerance box; ``inf`` when not balanced), ``peak_leg_force`` (max ``u |c| /
-    g``, units of ``m g``), ``min_c_z``, ``max_c_z``, ``min_u``, ``max_leg_length``, ``fell``,
-    ``finished``, ``steps``.
+    z_f``), and :func:`vhip.is_balanced` holds at the end; undecided: it neither fell nor
+    pulled but had not settled by the horizon (or the step budget). Outcomes per world:
+    ``balanced``, ``undecided``, ``fell``, ``pulled``, ``finished``, ``time``,
+    ``time_to_converge`` (the last time the state was outside the tolerance box; ``inf``
+    unless balanced), ``peak_leg_force`` (units of ``m g``), ``min_c_z``, ``max_c_z``,
+    ``min_u``, ``max_leg_length``, ``steps``.
     """
+    base = vhip.monitor(tolerance)
+
+    def outside(params, x):
+        return ~vhip.is_balanced(x, params.z_f, tolerance)
 
     def init(params, x):
-        dt = x.dtype
-        inf = jnp.asarray(jnp.inf, dt)
-        bad = ~jnp.all(jnp.isfinite(x)) | (x[1] <= 0.0) | (_leg(x) > params.max_leg_length)
-        outside = ~vhip.is_balanced(x, params.z_f, tolerance)
-        return _VhipCarry(
-            bad,
-            inf,
-            x[1],
-            x[1],
-            -inf,
-            _leg(x),
-            jnp.where(outside, jnp.asarray(0.0, dt), -inf),
-            jnp.zeros((), jnp.int32),
-        )
+        t_out = jnp.where(outside(params, x), 0.0, -jnp.inf).astype(x.dtype)
+        return base.init(params, x), t_out
 
-    def update(params, m, x, u, info, t, active):
-        del info
-        leg = _leg(x)
-        bad = ~jnp.all(jnp.isfinite(x)) | (x[1] <= 0.0) | (jnp.abs(x[0]) > 100.0 * params.z_f)
-        bad |= leg > params.max_leg_length
-        keep = active & ~bad
-        u = u.astype(x.dtype)
-        outside = ~vhip.is_balanced(x, params.z_f, tolerance)
-        m = _VhipCarry(
-            fell=m.fell | (active & bad),
-            min_u=jnp.where(active, jnp.minimum(m.min_u, u), m.min_u),
-            min_c_z=jnp.where(active, jnp.minimum(m.min_c_z, x[1]), m.min_c_z),
-            max_c_z=jnp.where(keep, jnp.maximum(m.max_c_z, x[1]), m.max_c_z),
-            peak_leg_force=jnp.where(
-                active, jnp.maximum(m.peak_leg_force, u * leg / params.g), m.peak_leg_force
-            ),
-            max_leg_length=jnp.where(keep, jnp.maximum(m.max_leg_length, leg), m.max_leg_length),
-            t_outside=jnp.where(keep & outside, t, m.t_outside),
-            steps=m.steps + active.astype(jnp.int32),
-        )
-        return m, ~bad
+    def update(params, carry, x, u, info, t, active):
+        m, t_out = carry
+        m, ok = base.update(params, m, x, u, info, t, active)
+        t_out = jnp.where(active & ok & outside(params, x), t, t_out)
+        return (m, t_out), ok
 
-    def stopped(params, m):
-        return m.fell
+    def stopped(params, carry):
+        return base.stopped(params, carry[0])
 
-    def finalize(params, m, x, t, duration):
-        finished = (t >= duration * (1.0 - 1e-6)) & ~m.fell
-        never_pulled = m.min_u >= -tolerance.pull * params.g / params.z_f
-        balanced = finished & never_pulled & vhip.is_balanced(x, params.z_f, tolerance)
-        inf = jnp.asarray(jnp.inf, x.dtype)
-        return {
-            "balanced": balanced,
-            "undecided": ~m.fell & never_pulled & ~balanced,
-            "time_to_converge": jnp.where(balanced, jnp.maximum(m.t_outside, 0.0), inf),
-            "peak_leg_force": m.peak_leg_force,
-            "min_c_z": m.min_c_z,
-            "max_c_z": m.max_c_z,
-            "min_u": m.min_u,
-            "max_leg_length": m.max_leg_length,
-            "fell": m.fell,
-            "finished": finished,
-            "steps": m.steps,
-        }
+    def finalize(params, carry, x, t, duration):
+        m, t_out = carry
+        out = base.finalize(params, m, x, t, duration)
+        del out["final_state"]  # not one number per world
+        converged = jnp.maximum(t_out, 0.0)
+        out["time_to_converge"] = jnp.where(out["balanced"], converged, jnp.inf)
+        return out
 
     return Monitor(init, update, stopped, finalize)
