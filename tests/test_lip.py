@@ -332,9 +332,9 @@ def test_jit_vmap_and_no_recompile(omega):
     c = np.zeros((8, 2))
     cd = np.random.default_rng(3).normal(size=(8, 2))
     lip.simulate_stepping(c, cd, c, 2, _R, _L, _DT, omega)
-    before = lip._simulate._cache_size()
+    before = lip.stepping._simulate._cache_size()
     lip.simulate_stepping(c + 0.1, cd * 2, c, 2, _R * 0.5, _L, _DT, omega)
-    assert lip._simulate._cache_size() == before
+    assert lip.stepping._simulate._cache_size() == before
 
 
 def test_bad_input():

@@ -163,7 +163,7 @@ def test_simulation_matches_closed_form_region(box_states, controller):
 
 
 def test_fixed_step_rk4_fails_where_rescaled_rk4_succeeds():
-    """The stiff case of the issue: near the foot with large |a| a 1 ms RK4 diverges."""
+    """The stiff case: near the foot with large |a| a fixed 1 ms RK4 diverges."""
     # In the clipped region; the ballistic arc passes close to the foot (a -> -inf).
     x0 = jnp.array([[-0.1602, 0.6349, 0.4417, 0.0533]])
     assert bool(vhip.in_region_of_attraction(x0, Z_F, G, clipped=True)[0])
@@ -241,9 +241,9 @@ def test_broadcasting_shapes():
 def test_no_recompile_on_second_call():
     x = jnp.tile(jnp.array([[-0.3, 1.0, 0.9, 0.0]]), (16, 1))
     vhip.simulate(x, Z_F, G, duration=0.5)
-    before = vhip._simulate._cache_size()
+    before = vhip.simulation._simulate._cache_size()
     vhip.simulate(x + 0.01, Z_F, G, duration=0.5)
-    assert vhip._simulate._cache_size() == before
+    assert vhip.simulation._simulate._cache_size() == before
 
 
 @pytest.mark.parametrize(
