@@ -27,7 +27,7 @@ import numpy as np
 
 from jaxloco import envs as jenvs
 from jaxloco import results_path, run_info
-from jaxloco.commands._common import write_json
+from jaxloco.files import write_json
 
 
 def _functional_rate(env, batch: int, n_steps: int, seed: int = 0) -> tuple[float, float]:

@@ -30,7 +30,7 @@ import numpy as np
 from jaxloco.envs import GymVectorEnv
 
 from jaxloco import results_path, run_info
-from jaxloco.commands._common import write_json
+from jaxloco.files import write_json
 
 
 def _split(name: str, batch: int, steps: int) -> dict:

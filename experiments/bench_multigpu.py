@@ -63,7 +63,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxloco import results_path, rollout, run_info, sweeps
-from jaxloco.commands._common import write_json
+from jaxloco.files import write_json
 
 KS = (1, 2, 4, 8)
 DURATION = 3.0

@@ -111,7 +111,7 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
 
     from jaxloco import qp, results_path, run_info
-    from jaxloco.commands._common import write_json
+    from jaxloco.files import write_json
     from jaxloco.testing.qp_problems import QPData, atlas_wbc_problems, perturb, wbc_problem
 
     backend = jax.default_backend()

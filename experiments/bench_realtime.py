@@ -34,11 +34,12 @@ import numpy as np
 
 import jaxloco
 from jaxloco import robot as rb
-from jaxloco.commands._common import bounded_int, positive_float, write_json
+from jaxloco.commands import bounded_int, positive_float
 from jaxloco.control import RealtimeTick
 from jaxloco.control import artifact as ex
 from jaxloco.control.balance import StandingController
 from jaxloco.control.realtime import run_mujoco
+from jaxloco.files import write_json
 
 TARGETS = {"exported_p99_ms": 0.3, "exported_max_ms": 1.0, "p99_ratio": 3.0, "missed": 0}
 
@@ -149,6 +150,12 @@ def main(argv=None) -> int:
     p.add_argument("--rate-hz", type=positive_float(), default=1000.0)
     p.add_argument("--record-s", type=positive_float(), default=2.0, help="recorded run, s")
     p.add_argument("--out", default=None, help="result JSON (default: results_path)")
+    p.add_argument(
+        "--artifact",
+        default=None,
+        help="artifact folder to export to (its compiled module is cached there); "
+        "default: a temporary folder",
+    )
     args = p.parse_args(argv)
     if args.pin_cpu is not None and args.pin_cpu not in os.sched_getaffinity(0):
         p.error(f"--pin-cpu {args.pin_cpu}: not one of this process's CPUs")
@@ -174,7 +181,8 @@ def main(argv=None) -> int:
     states = run_mujoco(atlas, jitted, args.record_s, push_start=0.5, push_duration=0.1)
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
-        path = ex.export(ctl, params, (np.float32(0), q0, v0), os.path.join(tmp, "tick"))
+        where = args.artifact or os.path.join(tmp, "tick")
+        path = ex.export(ctl, params, (np.float32(0), q0, v0), where)
         export_s = time.perf_counter() - t
         t = time.perf_counter()
         tick = RealtimeTick(path)

@@ -32,7 +32,7 @@ from pathlib import Path
 import jax
 
 from jaxloco import results_path, rollout, run_info, sweeps
-from jaxloco.commands._common import write_json
+from jaxloco.files import write_json
 
 DURATION = 3.0
 TARGETS = {

@@ -49,9 +49,9 @@ from mujoco import mjx
 
 from jaxloco import results_path, run_info, sim
 from jaxloco import robot as rb
-from jaxloco.commands._common import write_json
 from jaxloco.control import RobotObs, StandingController, momentum, observe
 from jaxloco.control.balance import FAST_QP_OPTIONS
+from jaxloco.files import write_json
 
 ADMM_ITER = 100  # jaxloco.qp / BoxOSQP iteration cap
 

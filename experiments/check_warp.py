@@ -30,8 +30,8 @@ import numpy as np
 
 from jaxloco import results_path, run_info, sim
 from jaxloco import robot as rb
-from jaxloco.commands._common import write_json
 from jaxloco.control import StandingController
+from jaxloco.files import write_json
 
 
 def step_agreement(robot, batch: int, horizons=(10, 50, 250)) -> list[dict]:

@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 from jaxloco import lip, results_path, run_info
-from jaxloco.commands._common import write_json
+from jaxloco.files import write_json
 
 Z0, G = 1.0, 9.81
 R_FOOT, L_MAX, DT_STEP = 0.1, 0.6, 0.3

@@ -30,8 +30,8 @@ import numpy as np
 
 from jaxloco import results_path, run_info, sim
 from jaxloco import robot as rb
-from jaxloco.commands._common import write_json
 from jaxloco.control import StandingController, corner_positions, edge_distance, lip_max_impulse
+from jaxloco.files import write_json
 
 PUSH_START = 0.3
 MARGIN = 0.02  # m, CoM/ICP outside the support rectangle at the end -> failure

@@ -31,7 +31,7 @@ import numpy as np
 from jaxloco.envs import AtlasBalance, brax_env, save_policy
 
 from jaxloco import results_path, run_info
-from jaxloco.commands._common import write_json
+from jaxloco.files import write_json
 
 
 class _BudgetReached(Exception):

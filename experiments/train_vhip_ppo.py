@@ -68,7 +68,7 @@ import numpy as np
 from jaxloco.envs import Env, State, VHIPBalance, VHIPBalanceConfig
 
 from jaxloco import results_path, run_info, vhip
-from jaxloco.commands._common import write_json
+from jaxloco.files import write_json
 
 # Brax imports MJX, which prints notices on stdout when the optional warp is missing: keep
 # stdout for this script's own output (--evaluate prints JSON there).

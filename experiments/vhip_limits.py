@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxloco import results_path, rollout, run_info, sweeps, vhip
-from jaxloco.commands._common import write_json
+from jaxloco.files import write_json
 
 Z_F, G = 1.0, vhip.G
 FORCES = [np.inf, 10.0, 5.0, 3.0, 2.0, 1.5, 1.25]  # max leg force [m g]

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxloco.commands._common import write_json
+from jaxloco.files import write_json
 
 PLAN_SCHEMA = "jaxloco.plan/1"
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import casadi
 import pyscipopt
 
-from jaxloco.commands._common import write_json, write_text_atomic
+from jaxloco.files import write_json, write_text_atomic
 
 from .document import make_plan, save_plan
 from .model_nlp import solve_ipopt_baseline

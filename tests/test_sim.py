@@ -21,8 +21,8 @@ from mujoco import mjx
 from jaxloco import cli, sim
 from jaxloco import robot as rb
 from jaxloco.commands import stand
-from jaxloco.commands._common import dumps
 from jaxloco.control import StandingController, corner_positions, edge_distance, lip_max_impulse
+from jaxloco.files import dumps
 
 _BATCH, _DURATION, _LOG = 3, 0.12, 10
 _MAX_ITER = 8  # Newton steps (the CLI default)

@@ -5,3 +5,7 @@
 (argument types, strict JSON files, the ``--json`` stdout convention) is in ``_common``.
 Library code stays in the library modules; these modules only parse, call and write.
 """
+
+from jaxloco.commands._common import bounded_int, finite_float, positive_float
+
+__all__ = ["bounded_int", "finite_float", "positive_float"]

@@ -1,11 +1,11 @@
 """What every ``jaxloco`` command shares: argument types, result files, stdout.
 
-Conventions (docs/cli.md):
+Conventions (README, "Command line"):
 
 * stdout carries a human summary; with ``--json`` it carries the command's summary
   document instead (the same dict that goes to ``summary.json``), nothing else.
 * Result files are strict JSON (``NaN``/``Infinity`` become ``null``), written atomically
-  (a temporary file, then ``os.replace``) with the mode the user's umask gives.
+  with the mode the user's umask gives (:mod:`jaxloco.files`, re-exported here).
 * Bad arguments exit 2 with a message and write nothing (argparse ``type=`` factories
   below, or ``ValueError`` raised before any output folder is created).
 """
@@ -13,69 +13,11 @@ Conventions (docs/cli.md):
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 import sys
-import tempfile
-from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-
-def to_strict_json(obj: Any) -> Any:
-    """``obj`` with NumPy scalars/arrays made plain and non-finite floats made ``None``."""
-    if isinstance(obj, dict):
-        return {str(k): to_strict_json(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_strict_json(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_strict_json(obj.tolist())
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer, int)):
-        return int(obj)
-    if isinstance(obj, (np.floating, float)):
-        f = float(obj)
-        return f if math.isfinite(f) else None
-    if isinstance(obj, Path):
-        return str(obj)
-    if hasattr(obj, "__array__"):  # jax arrays
-        return to_strict_json(np.asarray(obj))
-    return obj
-
-
-def dumps(obj: Any, indent: int | None = 2) -> str:
-    """Strict JSON text of ``obj`` (see :func:`to_strict_json`)."""
-    return json.dumps(to_strict_json(obj), indent=indent, allow_nan=False)
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` atomically, mode ``0o666 & ~umask``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def write_json(path: str | os.PathLike, doc: Any, indent: int | None = 2) -> Path:
-    """Write ``doc`` as strict JSON (atomic, umask mode); returns the path."""
-    return write_text_atomic(path, dumps(doc, indent) + "\n")
+from jaxloco.files import dumps, to_strict_json, write_json, write_text_atomic
 
 
 def add_json_flag(parser: argparse.ArgumentParser) -> None:
@@ -109,7 +51,7 @@ def _number(kind, name_lo, lo, hi, lo_open, integer):
                 if math.isfinite(f) and f == int(f):
                     value = int(f)
                 else:
-                    raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}")
+                    raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
             else:
                 raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
         if not math.isfinite(value):

@@ -28,7 +28,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from jaxloco.commands._common import dumps, to_strict_json, write_json
+from jaxloco.files import dumps, to_strict_json, write_json
 
 MANIFEST_VERSION = 2
 OUTCOMES = "outcomes.parquet"
