@@ -24,7 +24,13 @@ from jaxloco.control import artifact as ex  # noqa: E402
 from jaxloco.control import realtime as rt  # noqa: E402
 from jaxloco.control.balance import StandingController  # noqa: E402
 
-REL_TOL = 1e-5
+# The standing controller's QP stops once its residual is below tol = 1e-4 (relative), so
+# float32 rounding differences (another Cholesky algorithm, another compiler's fusion)
+# move its stopping point: XLA with LAPACK and XLA with the LAPACK-free factorisation differ
+# by up to ~2e-3 relative in the commands of a pushed standing run, as the exported tick
+# does. Quantities before the QP (kinematics, CoM) agree to float32 rounding.
+REL_TOL = 5e-3
+REL_TOL_KINEMATICS = 1e-5
 
 
 @pytest.fixture(scope="module")
@@ -94,6 +100,18 @@ def test_manifest_records_signature(artifact, standing):
     assert "custom_call" not in (artifact / m["files"]["stablehlo"]).read_text()
 
 
+def test_lapack_free_tick_agrees_with_lapack_tick_to_the_same_bound(standing):
+    """The bound above is the controller's own sensitivity: the same tick in XLA with and
+    without LAPACK differs by as much as the exported one."""
+    _, ctl, params, (t, q, v) = standing
+    tick = ex.tick_function(ctl, params)
+    cstate = ctl.init(params, ex.observe(t, q, v))
+    v = v.copy()
+    v[:3] = [0.3, -0.2, 0.0]
+    (_, a), (_, b) = jax.jit(tick)(cstate, t, q, v), jax.jit(ex.lapack_free(tick))(cstate, t, q, v)
+    assert _relative(np.asarray(b), np.asarray(a)) <= REL_TOL
+
+
 def test_exported_equals_jitted_on_pushed_run(standing, tick):
     worst, run = _compare_run(standing, tick, duration=0.4)
     assert worst["command"] <= REL_TOL, worst
@@ -118,8 +136,9 @@ def test_info_outputs_match_jitted(standing, tick):
     _, info = tick(t, q, v)
     cstate = ctl.init(params, ex.observe(t, q, v))
     _, _, ref = jax.jit(ex.tick_function(ctl, params, with_info=True))(cstate, t, q, v)
-    assert _relative(info["info.com"], np.asarray(ref.com)) <= REL_TOL
-    assert _relative(info["info.forces"], np.asarray(ref.forces)) <= 1e-4
+    assert _relative(info["info.com"], np.asarray(ref.com)) <= REL_TOL_KINEMATICS
+    assert _relative(info["info.icp"], np.asarray(ref.icp)) <= REL_TOL_KINEMATICS
+    assert _relative(info["info.forces"], np.asarray(ref.forces)) <= REL_TOL
     assert int(info["info.qp.iterations"]) == int(ref.qp.iterations)
 
 

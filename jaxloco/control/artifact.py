@@ -70,7 +70,7 @@ def _cholesky(a):
         new = jnp.where(idx > j, col / d, jnp.where(idx == j, d, 0.0))
         return jnp.where(idx == j, new[..., :, None], L)
 
-    return jax.lax.fori_loop(0, n, column, jnp.zeros_like(a))
+    return jax.lax.fori_loop(0, n, column, jnp.zeros_like(a), unroll=True)
 
 
 def _substitute(a, b, lower: bool, unit_diagonal: bool):
@@ -88,7 +88,7 @@ def _substitute(a, b, lower: bool, unit_diagonal: bool):
             x_i = x_i / jax.lax.dynamic_index_in_dim(a_i, i, axis=-1)
         return jnp.where((idx == i)[:, None], x_i[..., None, :], x)
 
-    return jax.lax.fori_loop(0, m, row, jnp.zeros_like(b))
+    return jax.lax.fori_loop(0, m, row, jnp.zeros_like(b), unroll=True)
 
 
 def _triangular_solve(a, b, *, left_side, lower, transpose_a, conjugate_a, unit_diagonal):
