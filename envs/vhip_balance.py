@@ -24,7 +24,6 @@ from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 
 from jaxloco import vhip
 
@@ -216,18 +215,9 @@ class VHIPBalance(Env):
 
     # ---------------------------------------------------------------- dynamics
     def _integrate(self, x: jax.Array, u: jax.Array) -> jax.Array:
-        """RK4 of (4.3) over ``dt`` with ``u`` held constant."""
-        g = self.config.g
-        h = self.config.dt / self.config.n_substeps
-
-        def rk4(x, _):
-            k1 = vhip.dynamics(x, u, g)
-            k2 = vhip.dynamics(x + 0.5 * h * k1, u, g)
-            k3 = vhip.dynamics(x + 0.5 * h * k2, u, g)
-            k4 = vhip.dynamics(x + h * k3, u, g)
-            return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4), None
-
-        return lax.scan(rk4, x, None, length=int(self.config.n_substeps))[0]
+        """(4.3) over ``dt`` with ``u`` held constant (:func:`jaxloco.vhip.held_input_step`)."""
+        c = self.config
+        return vhip.held_input_step(x, u, c.dt, c.g, int(c.n_substeps))
 
     def features(self, x: jax.Array) -> jax.Array:
         """The ``"features"`` observation ``(13,)`` of one state ``x (4,)``.

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloco import results_path, run_info, vhip
+from jaxloco import integrators, results_path, run_info, vhip
 from jaxloco.studies import vhip_roa
 
 Z_F, G, DURATION = 1.0, vhip.G, 3.0
@@ -35,15 +35,7 @@ def baseline_rk4(x0, n_steps=3000):
     def f(y):
         return vhip.dynamics(y, vhip.clipped_control(y, Z_F, G), G)
 
-    def step(x, _):
-        h = 1e-3
-        k1 = f(x)
-        k2 = f(x + 0.5 * h * k1)
-        k3 = f(x + 0.5 * h * k2)
-        k4 = f(x + h * k3)
-        return x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4), None
-
-    xf, _ = jax.lax.scan(step, x0, None, length=n_steps, unroll=4)
+    xf = integrators.rk4(f, x0, 1e-3, n_steps, unroll=4)
     return vhip.is_balanced(xf, Z_F) & jnp.all(jnp.isfinite(xf), axis=-1)
 
 

@@ -12,9 +12,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 
-from jaxloco import rollout
+from jaxloco import integrators, rollout
 from jaxloco._checks import check_param, check_trailing
 from jaxloco.lip.capture import _check_region_params, _clip_disc, _norm, _points, _unit
 from jaxloco.protocol import stateless
@@ -66,18 +65,7 @@ def _rk4_constant_cop(c, cd, p, omega, t, n_substeps: int):
     def f(x):
         return x[1], w2 * (x[0] - p)
 
-    def body(x, _):
-        k1 = f(x)
-        k2 = f((x[0] + 0.5 * h * k1[0], x[1] + 0.5 * h * k1[1]))
-        k3 = f((x[0] + 0.5 * h * k2[0], x[1] + 0.5 * h * k2[1]))
-        k4 = f((x[0] + h * k3[0], x[1] + h * k3[1]))
-        x = (
-            x[0] + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]),
-            x[1] + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]),
-        )
-        return x, None
-
-    (c, cd), _ = lax.scan(body, (c, cd), None, length=n_substeps)
+    c, cd = integrators.rk4(f, (c, cd), h, n_substeps)
     return c, cd
 
 

@@ -54,6 +54,7 @@ from jaxloco.vhip.simulation import (
     SimulationResult,
     controller,
     default_max_steps,
+    held_input_step,
     monitor,
     plant,
     simulate,
@@ -82,5 +83,6 @@ __all__ = [
     "plant",
     "simulate",
     "default_max_steps",
+    "held_input_step",
     "velocity_ratio_closed_form",
 ]

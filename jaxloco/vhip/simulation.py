@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloco import rollout
+from jaxloco import integrators, rollout
 from jaxloco.protocol import Controller, stateless
 from jaxloco.vhip.model import (
     _CONTROLLERS,
@@ -75,6 +75,16 @@ def sundman_rk4_step(control_fn, x, t, h, duration, g, omega_f, u0=None):
     x_new = x + hx / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     t_new = t + h / 6.0 * (s1 + 2.0 * s2 + 2.0 * s3 + s4)
     return x_new, t_new, u1
+
+
+def held_input_step(x, u, dt, g=G, n_substeps: int = 1):
+    """Advance (4.3) over ``dt`` with the leg force ``u`` held (zero-order hold).
+
+    ``n_substeps`` fixed RK4 steps (:func:`jaxloco.integrators.rk4`): the plant of a
+    controller that commands ``u`` once per control period (the VHIP environment's step).
+    Works for one world ``x (4,)`` with scalar ``u`` or a batch ``(..., 4)`` with ``u (...)``.
+    """
+    return integrators.rk4(lambda y: dynamics(y, u, g), x, dt / n_substeps, n_substeps)
 
 
 def _rescale_horizontal(x):
