@@ -25,7 +25,9 @@ histogram PNG beside it.
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import os
+import platform
 import tempfile
 import time
 
@@ -42,6 +44,16 @@ from jaxloco.control.realtime import run_mujoco
 from jaxloco.files import write_json
 
 TARGETS = {"exported_p99_ms": 0.3, "exported_max_ms": 1.0, "p99_ratio": 3.0, "missed": 0}
+
+
+def _cpu_model() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def _stats(ms: np.ndarray) -> dict:
@@ -221,6 +233,10 @@ def main(argv=None) -> int:
         benchmark="bench_realtime",
         controller="StandingController (condensed QP, projected Newton)",
         cpu_count=os.cpu_count(),
+        cpu_model=_cpu_model(),
+        iree={
+            n: importlib.metadata.version(n) for n in ("iree-base-compiler", "iree-base-runtime")
+        },
         ticks=args.ticks,
         jit_compile_s=jit_compile_s,
         export_s=export_s,

@@ -20,7 +20,7 @@ so a runtime needs neither jaxloco nor the controller's pytree classes.
 
 XLA's CPU backend calls LAPACK for ``cholesky`` and ``triangular_solve``; those custom
 calls exist only inside XLA, so the exported tick evaluates the controller's jaxpr
-(:func:`lapack_free`) with both primitives replaced by loops of plain StableHLO ops (a
+(:func:`lapack_free`) with both primitives replaced by unrolled plain StableHLO ops (a
 column Cholesky-Crout factorisation and forward/back substitution). The same pass folds
 what depends on the baked-in parameters only, and rewrites the patterns IREE 3.14 does not
 compile: scatters of one window (as dynamic slice updates), stacks (as selects) and
@@ -281,7 +281,7 @@ def _eval(jaxpr, consts, *args):
 
 
 def lapack_free(fun: Callable) -> Callable:
-    """``fun`` with ``cholesky`` and ``triangular_solve`` computed by plain StableHLO loops.
+    """``fun`` with ``cholesky`` and ``triangular_solve`` computed by unrolled plain ops.
 
     Also folds operations on constants only and rewrites one-window scatters, stacks and
     zero-size operations (see the module docstring). The result is jittable and traceable
