@@ -51,7 +51,8 @@ warp: $(STAMP)
 # Wheels for an offline GPU host whose image has JAX but not these (Python 3.12; README "GPU"),
 # at the versions of constraints.txt.
 GPU_WHEELS := mujoco mujoco-mjx brax gymnasium jaxopt qpax glfw pyopengl trimesh ml_collections \
-	tensorboardx cloudpickle farama-notifications flask flask-cors websockets pytest pluggy iniconfig
+	tensorboardx cloudpickle farama-notifications flask flask-cors websockets pytest pluggy iniconfig \
+	setuptools
 PIP_CP312 := -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
 	--platform manylinux_2_28_x86_64 -c constraints.txt
 

@@ -17,12 +17,13 @@ for w in .whl .whlgl; do
         --target /tmp/site $w/*.whl >/dev/null 2>&1 || { echo "wheel install failed ($w)"; exit 1; }
 done
 # /tmp/site may hold packages from an earlier run on the same host (see gpu_stage_warp.sh);
-# --upgrade replaces the jaxloco an earlier run installed there.
+# --upgrade replaces the jaxloco an earlier run installed there. The build uses the setuptools
+# of /tmp/site (from the wheel folder) when the host's own is older than pyproject asks.
+export PYTHONPATH=/tmp/site
 python3 -m pip install -q --no-index --no-deps --no-build-isolation --no-cache-dir --upgrade \
     --target /tmp/site . >/tmp/jaxloco-install.log 2>&1 \
     || { tail -20 /tmp/jaxloco-install.log; echo "jaxloco install failed"; exit 1; }
 rm -rf build
-export PYTHONPATH=/tmp/site
 [ -f experiments/gpu_stage_warp.sh ] && bash experiments/gpu_stage_warp.sh
 export PYTHONUNBUFFERED=1 XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_triton_gemm_any=true"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
