@@ -227,3 +227,21 @@ def test_batched_replan_under_vmap():
     assert bool(jnp.all(refs.solution.converged))
     one = cop_icp.plan_reference(seg, xi0[1], _OMEGA, settings=qp.Settings(tol=1e-7))
     np.testing.assert_allclose(refs.control_points[1], one.control_points, atol=1e-5)
+
+
+def test_float32_default_settings_converge_on_the_thesis_plan():
+    """float32 at the default proximal weight stalled (MAX_ITER / NUMERICAL_ERROR, x = 0)."""
+    with jax.enable_x64(False):
+        feet = jnp.asarray(_FEET, jnp.float32)
+        plan = footsteps.straight_line_plan(feet, n_steps=7)
+        seg = cop_icp.plan_segments(footsteps.support_phases(plan), 0.0, 6)
+        ref = jax.jit(lambda s: cop_icp.plan_reference(s, jnp.zeros(2, jnp.float32), _OMEGA))(seg)
+        assert ref.control_points.dtype == jnp.float32
+        assert int(ref.solution.status) == qp.SOLVED
+        d = cop_icp.qp_data(seg, jnp.zeros(2), _OMEGA)
+        x = np.asarray(ref.solution.x, float)
+        np.testing.assert_allclose(np.asarray(d.A, float) @ x, np.asarray(d.b, float), atol=1e-4)
+        assert np.max(np.asarray(d.G, float) @ x - np.asarray(d.h, float)) <= 1e-4
+        # The ICP reference moves towards the first stance foot (right) before lift-off.
+        _, xi, _ = cop_icp.evaluate(ref, 2.0)
+        assert float(xi[1]) < -0.03

@@ -47,6 +47,10 @@ MAX_SIDES = 8
 """Rows of a support polygon's H-representation (the hull of 8 sole corners has <= 8)."""
 MIN_DURATION = 0.05
 """Shortest segment of a re-plan (s): a phase about to end is kept at least this long."""
+DEFAULT_SETTINGS = _qp.Settings(tol=1e-5, sigma=1e-3)
+"""Float32 solver options: the default proximal weight stalls above 1e-5 on this QP."""
+DEFAULT_SETTINGS_F64 = _qp.Settings(tol=1e-7, max_iter=10000)
+"""Float64 solver options."""
 _N_SERIES = 64  # terms of the Kummer series: exact to float64 rounding for omega T <= 25
 _TOL_HULL = 1e-6  # m^2: points this close to an edge line count as on it
 _TOL_DUP = 1e-7  # m: coinciding points
@@ -338,11 +342,12 @@ def plan_reference(
       omega: ``()`` natural frequency ``sqrt(g / z)`` (1/s).
       t0: ``()`` time at which the reference starts (s).
       init: a previous ``reference.solution`` of the same shapes (warm start).
-      settings: :class:`jaxloco.qp.Settings` (default: ``tol=1e-6``, 10000 iterations).
+      settings: :class:`jaxloco.qp.Settings` (default: :data:`DEFAULT_SETTINGS` in float32,
+        :data:`DEFAULT_SETTINGS_F64` in float64).
     """
     data = qp_data(segments, xi0, omega)
     if settings is None:
-        settings = _qp.Settings(tol=1e-6, max_iter=10000)
+        settings = DEFAULT_SETTINGS_F64 if data.q.dtype == jnp.float64 else DEFAULT_SETTINGS
     sol = _qp.solve(*data, init=init, settings=settings)
     K = segments.duration.shape[0]
     x = sol.x
@@ -377,6 +382,8 @@ def evaluate(ref: CopIcpReference, t):
 
 
 __all__ = [
+    "DEFAULT_SETTINGS",
+    "DEFAULT_SETTINGS_F64",
     "DEGREE",
     "MAX_SIDES",
     "MIN_DURATION",
