@@ -7,7 +7,10 @@ world shows its controller), :mod:`~jaxloco.control.balance` (standing/push reco
 controller, 3.4.2-3.4.3), :mod:`~jaxloco.control.push` (push-recovery bounds),
 :mod:`~jaxloco.control.artifact` (:func:`export`: a tick as StableHLO) and
 :mod:`~jaxloco.control.realtime` (:class:`RealtimeTick`: that tick compiled by IREE,
-``docs/realtime.md``). The
+``docs/realtime.md``), and ICP walking (3.4, ``docs/walking.md``):
+:mod:`~jaxloco.control.footsteps` (footstep plans), :mod:`~jaxloco.control.swing`
+(swing-foot trajectories), :mod:`~jaxloco.control.cop_icp` (the CoP/ICP reference QP) and
+:mod:`~jaxloco.control.walking` (the walking controller). The
 controllers follow :mod:`jaxloco.protocol`; :mod:`jaxloco.sim` drives them in MJX. See
 ``docs/control.md``.
 """
@@ -21,15 +24,20 @@ from jaxloco.control.balance import (
     desired_momentum_rate,
 )
 from jaxloco.control.contacts import CORNER_SITES, corner_positions
+from jaxloco.control.cop_icp import CopIcpReference
+from jaxloco.control.footsteps import FootstepPlan, straight_line_plan
 from jaxloco.control.momentum import MomentumQP, QPInfo
 from jaxloco.control.obs import RobotObs, observe, robot_data
 from jaxloco.control.push import edge_distance, lip_max_impulse
 from jaxloco.control.realtime import RealtimeTick
 from jaxloco.control.tasks import MotionTask
+from jaxloco.control.walking import WalkingController, WalkingInfo, WalkingParams
 
 __all__ = [
     "CORNER_SITES",
     "ControllerState",
+    "CopIcpReference",
+    "FootstepPlan",
     "MomentumQP",
     "MotionTask",
     "QPInfo",
@@ -38,6 +46,9 @@ __all__ = [
     "StandingController",
     "StandingParams",
     "TickInfo",
+    "WalkingController",
+    "WalkingInfo",
+    "WalkingParams",
     "corner_positions",
     "desired_momentum_rate",
     "edge_distance",
@@ -45,4 +56,5 @@ __all__ = [
     "lip_max_impulse",
     "observe",
     "robot_data",
+    "straight_line_plan",
 ]
