@@ -43,6 +43,7 @@ def walk():
     return dict(robot=robot, params=params, res=jax.block_until_ready(res))
 
 
+@pytest.mark.slow  # compiles the walking closed loop (about 5 minutes on 2 cores)
 def test_two_step_walk_lands_on_the_plan(walk):
     robot, params, res = walk["robot"], walk["params"], walk["res"]
     assert not bool(res.summary.fell[0])

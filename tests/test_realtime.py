@@ -84,6 +84,7 @@ def _compare_run(standing, tick, duration):
     return worst, run
 
 
+@pytest.mark.slow  # compiles the tick with IREE (minutes on 2 cores)
 def test_manifest_records_signature(artifact, standing):
     atlas = standing[0]
     m = ex.read_manifest(artifact)
@@ -100,6 +101,7 @@ def test_manifest_records_signature(artifact, standing):
     assert "custom_call" not in (artifact / m["files"]["stablehlo"]).read_text()
 
 
+@pytest.mark.slow  # compiles the tick with IREE (minutes on 2 cores)
 def test_lapack_free_tick_agrees_with_lapack_tick_to_the_same_bound(standing):
     """The bound above is the controller's own sensitivity: the same tick in XLA with and
     without LAPACK differs by as much as the exported one."""
@@ -112,6 +114,7 @@ def test_lapack_free_tick_agrees_with_lapack_tick_to_the_same_bound(standing):
     assert _relative(np.asarray(b), np.asarray(a)) <= REL_TOL
 
 
+@pytest.mark.slow  # compiles the tick with IREE (minutes on 2 cores)
 def test_exported_equals_jitted_on_pushed_run(standing, tick):
     worst, run = _compare_run(standing, tick, duration=0.4)
     assert worst["command"] <= REL_TOL, worst
@@ -128,6 +131,7 @@ def test_exported_equals_jitted_over_10s_pushed_run(standing, tick):
     assert np.all(np.isfinite(run["qpos"]))
 
 
+@pytest.mark.slow  # compiles the tick with IREE (minutes on 2 cores)
 def test_info_outputs_match_jitted(standing, tick):
     _, ctl, params, (t, q, v) = standing
     v = v.copy()
@@ -142,6 +146,7 @@ def test_info_outputs_match_jitted(standing, tick):
     assert int(info["info.qp.iterations"]) == int(ref.qp.iterations)
 
 
+@pytest.mark.slow  # compiles the tick with IREE (minutes on 2 cores)
 def test_state_is_carried_and_reset(standing, tick):
     _, ctl, params, (t, q, v) = standing
     tick.reset()
@@ -153,6 +158,7 @@ def test_state_is_carried_and_reset(standing, tick):
     assert all(np.array_equal(a, b) for a, b in zip(s0, tick.state, strict=True))
 
 
+@pytest.mark.slow  # compiles the tick with IREE (minutes on 2 cores)
 def test_round_trip_in_new_process(artifact, standing, tick):
     _, _, _, (t, q, v) = standing
     tick.reset()
@@ -187,6 +193,7 @@ def test_bad_artifact_path(tmp_path):
         rt.RealtimeTick(tmp_path / "bad")
 
 
+@pytest.mark.slow  # compiles the tick with IREE (minutes on 2 cores)
 def test_mismatched_inputs(standing, tick):
     _, _, _, (t, q, v) = standing
     with pytest.raises(ValueError, match=r"qpos: expected shape \(37,\) dtype float32"):
