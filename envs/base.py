@@ -183,6 +183,43 @@ class Env(abc.ABC):
         action = jnp.where(bad, 0.0, jnp.clip(action, -1.0, 1.0))
         return action, bad
 
+    @staticmethod
+    def _hold_if_done(state: State, new: Any, old: Any) -> Any:
+        """``new``, or ``old`` in a world whose ``state`` is already done (it does not move)."""
+        was_done = state.done > 0
+        return jax.tree.map(lambda a, b: jnp.where(was_done, b, a), new, old)
+
+    @staticmethod
+    def _latch_done(state: State, reward: jax.Array, done: jax.Array):
+        """``(reward, done)`` of a transition: a world already done earns 0 and stays done."""
+        was_done = state.done > 0
+        return jnp.where(was_done, 0.0, reward), was_done | done
+
+    @staticmethod
+    def _next_state(
+        state: State,
+        pipeline_state: Any,
+        obs: jax.Array,
+        reward: jax.Array,
+        done: jax.Array,
+        fell: jax.Array,
+        metrics: dict[str, jax.Array],
+        dtype,
+    ) -> State:
+        """``state`` advanced to ``pipeline_state``, with ``metrics`` merged into its own.
+
+        ``metrics["fell"]`` keeps the value of the step that ended the episode. The keys
+        wrappers add to ``state.metrics`` (Brax's EvalWrapper stores "reward" there) stay.
+        """
+        fell = jnp.where(state.done > 0, state.metrics["fell"], fell.astype(dtype))
+        return state.replace(
+            pipeline_state=pipeline_state,
+            obs=obs,
+            reward=reward.astype(dtype),
+            done=done.astype(dtype),
+            metrics=dict(state.metrics) | metrics | {"fell": fell},
+        )
+
 
 class VmapWrapper:
     """Batch an :class:`Env` over a leading axis: ``reset`` takes ``(batch, 2)`` keys (or one

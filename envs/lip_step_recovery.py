@@ -244,8 +244,7 @@ class LIPStepRecovery(Env):
         finite = jnp.all(jnp.isfinite(jnp.concatenate([new.c, new.cd, new.foot])))
         done = fell | bad | ~finite
         new = jax.tree.map(lambda a, b: jnp.where(finite & ~bad, a, b), new, s)
-        was_done = state.done > 0
-        new = jax.tree.map(lambda a, b: jnp.where(was_done, b, a), new, s)
+        new = self._hold_if_done(state, new, s)
         dtype = new.c.dtype
         xi = lip.capture_point(new.c, new.cd, self.omega)
         d_icp = jnp.linalg.norm(xi - new.foot)
@@ -255,21 +254,12 @@ class LIPStepRecovery(Env):
             - c.step_cost * (step_len / max(c.l_max, 1e-12)) ** 2
             - c.fall_penalty * done
         )
-        reward = jnp.where(was_done, 0.0, reward)
-        done = was_done | done
-        # Keep keys that wrappers add (Brax's EvalWrapper stores "reward" here).
-        metrics = dict(state.metrics) | {
+        reward, done = self._latch_done(state, reward, done)
+        metrics = {
             "captured": ((d_icp <= c.r_foot) & ~done).astype(dtype),
             "n_capturable": self.n_step_capturability(new).astype(dtype),
-            "fell": jnp.where(was_done, state.metrics["fell"], fell.astype(dtype)),
             "step_length": step_len.astype(dtype),
             "step_time": t_stance.astype(dtype),
             "invalid_action": bad.astype(dtype),
         }
-        return state.replace(
-            pipeline_state=new,
-            obs=self._obs(new),
-            reward=reward.astype(dtype),
-            done=done.astype(dtype),
-            metrics=metrics,
-        )
+        return self._next_state(state, new, self._obs(new), reward, done, fell, metrics, dtype)

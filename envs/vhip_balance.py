@@ -335,22 +335,12 @@ class VHIPBalance(Env):
         x_new = jnp.where(finite & ~bad, x_new, x)  # keep a finite state (status via metrics)
         reward = self._reward(x_new, u) - c.fall_penalty * done
         # A state that is already done does not move (the wrappers reset it).
-        was_done = state.done > 0
-        x_new = jnp.where(was_done, x, x_new)
-        reward = jnp.where(was_done, 0.0, reward)
-        done = was_done | done
+        x_new = self._hold_if_done(state, x_new, x)
+        reward, done = self._latch_done(state, reward, done)
         dtype = x.dtype
-        # Keep keys that wrappers add (Brax's EvalWrapper stores "reward" here).
-        metrics = dict(state.metrics) | {
+        metrics = {
             "balanced": (vhip.is_balanced(x_new, c.z_f, self.tolerance) & ~done).astype(dtype),
-            "fell": jnp.where(was_done, state.metrics["fell"], fell.astype(dtype)),
             "u": u.astype(dtype),
             "invalid_action": bad.astype(dtype),
         }
-        return state.replace(
-            pipeline_state=x_new,
-            obs=self._obs(x_new),
-            reward=reward.astype(dtype),
-            done=done.astype(dtype),
-            metrics=metrics,
-        )
+        return self._next_state(state, x_new, self._obs(x_new), reward, done, fell, metrics, dtype)
