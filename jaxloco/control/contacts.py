@@ -11,7 +11,7 @@ Wrenches are ordered ``(torque, force)`` as in the thesis (2.3): angular part fi
 
 Atlas's feet use the four heel/toe corners of the sole (the thesis setup); the corner
 coordinates below are in the sole frame, which sits at foot frame +(0.0426, 0, -0.07645)
-(``AtlasRobot.add_sole_frames!``, tk/develop). See ``/work/shared/reference/atlas``.
+(``AtlasRobot.add_sole_frames!`` of tkoolen/AtlasRobot.jl, tk/develop).
 """
 
 from __future__ import annotations
