@@ -73,6 +73,11 @@ def _to_jaxloco_state(s) -> State:
     return State(s.pipeline_state, s.obs, s.reward, s.done, s.metrics, s.info)
 
 
+def _forwarded(name: str) -> property:
+    """A read-only property that returns the wrapped env's attribute ``name``."""
+    return property(lambda self: getattr(self._env, name), doc=f"The wrapped env's ``{name}``.")
+
+
 class BraxEnv(_brax_base.Env):
     """A ``brax.envs.Env`` view of a functional jaxloco env (no copy of its logic)."""
 
@@ -87,21 +92,10 @@ class BraxEnv(_brax_base.Env):
     def step(self, state: _brax_base.State, action: jax.Array) -> _brax_base.State:
         return _to_brax_state(self._env.step(_to_jaxloco_state(state), action))
 
-    @property
-    def observation_size(self) -> int:
-        return self._env.observation_size
-
-    @property
-    def action_size(self) -> int:
-        return self._env.action_size
-
-    @property
-    def backend(self) -> str:
-        return self._env.backend
-
-    @property
-    def episode_length(self) -> int:
-        return self._env.episode_length
+    observation_size = _forwarded("observation_size")
+    action_size = _forwarded("action_size")
+    backend = _forwarded("backend")
+    episode_length = _forwarded("episode_length")
 
     @property
     def jaxloco_env(self) -> Env:
