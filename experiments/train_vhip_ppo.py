@@ -68,6 +68,7 @@ import numpy as np
 from jaxloco.envs import Env, State, VHIPBalance, VHIPBalanceConfig
 
 from jaxloco import results_path, run_info, vhip
+from jaxloco.commands import options_of
 from jaxloco.files import write_json
 
 # Brax imports MJX, which prints notices on stdout when the optional warp is missing: keep
@@ -327,26 +328,22 @@ def _ppo_kwargs(args, seed: int) -> dict:
     if args.lr_schedule == "linear":
         lr1 = args.learning_rate * args.final_lr_fraction
         learning_rate = AnnealedLR(args.learning_rate, lr1, n_gradient_updates(args))
-    kw = dict(
-        num_timesteps=args.timesteps,
-        num_envs=args.num_envs,
-        batch_size=args.batch_size,
-        num_minibatches=args.num_minibatches,
-        unroll_length=args.unroll_length,
-        num_updates_per_batch=args.updates_per_batch,
-        learning_rate=learning_rate,
-        entropy_cost=args.entropy_cost,
-        discounting=args.discounting,
-        gae_lambda=args.gae_lambda,
-        clipping_epsilon=args.clipping_epsilon,
-        max_grad_norm=args.max_grad_norm,
-        normalize_observations=True,
-        reward_scaling=args.reward_scaling,
-        num_evals=args.num_evals,
-        num_eval_envs=args.num_eval_envs,
-        deterministic_eval=True,
-        seed=seed,
-    )
+    # Brax's names where the flags share them; the key order is the order of the results JSON.
+    kw = {
+        "num_timesteps": args.timesteps,
+        **options_of(args, ("num_envs", "batch_size", "num_minibatches", "unroll_length")),
+        "num_updates_per_batch": args.updates_per_batch,
+        "learning_rate": learning_rate,
+        **options_of(
+            args,
+            ("entropy_cost", "discounting", "gae_lambda", "clipping_epsilon", "max_grad_norm"),
+        ),
+        "normalize_observations": True,
+        "reward_scaling": args.reward_scaling,
+        **options_of(args, ("num_evals", "num_eval_envs")),
+        "deterministic_eval": True,
+        "seed": seed,
+    }
     if args.lr_schedule == "adaptive_kl":
         kw.update(
             learning_rate_schedule="ADAPTIVE_KL",

@@ -6,6 +6,6 @@
 Library code stays in the library modules; these modules only parse, call and write.
 """
 
-from jaxloco.commands._common import bounded_int, finite_float, positive_float
+from jaxloco.commands._common import bounded_int, finite_float, options_of, positive_float
 
-__all__ = ["bounded_int", "finite_float", "positive_float"]
+__all__ = ["bounded_int", "finite_float", "options_of", "positive_float"]

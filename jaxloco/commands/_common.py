@@ -38,6 +38,22 @@ def emit(args: argparse.Namespace, doc: Any, human: str) -> None:
     sys.stdout.flush()
 
 
+def add_choice(
+    parser: argparse.ArgumentParser, flag: str, choices, default: str, help: str
+) -> None:
+    """A ``flag`` that takes one of ``choices`` (default ``default``)."""
+    parser.add_argument(flag, choices=list(choices), default=default, help=help)
+
+
+def options_of(args: argparse.Namespace, names, **extra) -> dict:
+    """Keyword arguments ``{name: args.name}`` for each of ``names``, then ``extra``.
+
+    The library functions a command calls take the command's options under the same names;
+    ``extra`` carries the ones the command derives (``progress=not args.no_progress``).
+    """
+    return {name: getattr(args, name) for name in names} | extra
+
+
 def _number(kind, name_lo, lo, hi, lo_open, integer):
     def parse(text: str):
         try:
@@ -82,11 +98,13 @@ def bounded_int(lo: int = 0, hi: int | None = None):
 
 
 __all__ = [
+    "add_choice",
     "add_json_flag",
     "bounded_int",
     "dumps",
     "emit",
     "finite_float",
+    "options_of",
     "positive_float",
     "to_strict_json",
     "write_json",

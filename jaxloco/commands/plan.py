@@ -13,10 +13,12 @@ import sys
 from pathlib import Path
 
 from jaxloco.commands._common import (
+    add_choice,
     add_json_flag,
     bounded_int,
     emit,
     finite_float,
+    options_of,
     positive_float,
 )
 from jaxloco.planners import (
@@ -53,12 +55,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "--scenario", help="built-in scenario 1 or 2, or a jaxloco.scenario/1 JSON file"
     )
     parser.add_argument("--out", help="plan JSON file to write (jaxloco.plan/1)")
-    parser.add_argument(
-        "--timing",
-        choices=["variable", "fixed"],
-        default="variable",
-        help="variable or fixed piece durations (Table 5.3)",
-    )
+    add_choice(
+        parser, "--timing", ["variable", "fixed"], "variable",
+        "variable or fixed piece durations (Table 5.3)",
+    )  # fmt: skip
     parser.add_argument(
         "--dx",
         type=finite_float(),
@@ -73,25 +73,18 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="solver time limit in CPU seconds, > 0 (none: no limit)",
     )
-    parser.add_argument(
-        "--profile",
-        choices=sorted(PROFILES),
-        default="thesis",
-        help="SCIP settings profile (thesis: 5.6)",
+    add_choice(
+        parser, "--profile", sorted(PROFILES), "thesis", "SCIP settings profile (thesis: 5.6)"
     )
-    parser.add_argument(
-        "--formulation",
-        choices=["tight", "thesis"],
-        default="tight",
-        help="big-M and bounds of the MINLP (thesis: one big-M; tight: smallest valid ones)",
-    )
-    parser.add_argument(
-        "--strategy",
-        choices=list(STRATEGIES),
-        default="sequence",
-        help="contact-sequence search (Ipopt on fixed sequences, each point checked by SCIP), "
+    add_choice(
+        parser, "--formulation", ["tight", "thesis"], "tight",
+        "big-M and bounds of the MINLP (thesis: one big-M; tight: smallest valid ones)",
+    )  # fmt: skip
+    add_choice(
+        parser, "--strategy", STRATEGIES, "sequence",
+        "contact-sequence search (Ipopt on fixed sequences, each point checked by SCIP), "
         "SCIP on the MINLP (direct, the thesis's method) or the McCormick warm start",
-    )
+    )  # fmt: skip
     parser.add_argument(
         "--seed",
         type=bounded_int(0, 2**31 - 1),
@@ -213,17 +206,11 @@ def run(args: argparse.Namespace) -> int:
     if durations is not None and args.timing != "fixed":
         raise ValueError("--durations/--durations-from need --timing fixed")
     try:
+        options = ("profile", "formulation", "time_limit", "seed", "verbose", "strategy")
         doc = plan(
             args.scenario,
             args.timing,
-            durations=durations,
-            dx_mm=args.dx,
-            profile=args.profile,
-            formulation=args.formulation,
-            time_limit=args.time_limit,
-            seed=args.seed,
-            verbose=args.verbose,
-            strategy=args.strategy,
+            **options_of(args, options, durations=durations, dx_mm=args.dx),
         )
     except PlanningError as e:
         print(f"jaxloco plan: {e}; no plan written", file=sys.stderr)

@@ -21,6 +21,7 @@ from jaxloco.commands._common import (
     bounded_int,
     emit,
     finite_float,
+    options_of,
     positive_float,
 )
 from jaxloco.rollout import distributed as dist
@@ -174,15 +175,9 @@ def _human(s: dict, out) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``jaxloco sweep``; returns the exit status."""
-    common = dict(
-        backend=args.backend,
-        samples=args.samples,
-        sampler=args.sampler,
-        box=args.box,
-        seed=args.seed,
-        dt=args.dt,
-        substeps=args.substeps,
-        margin=args.margin,
+    common = options_of(
+        args,
+        ("backend", "samples", "sampler", "box", "seed", "dt", "substeps", "margin"),
         chunk_size=args.chunk_size,
         overwrite=args.overwrite,
         progress=not args.no_progress,
@@ -193,28 +188,11 @@ def run(args: argparse.Namespace) -> int:
             args.coordinator, args.num_processes, args.process_id, auto=args.distributed
         )
         if args.model == "vhip":
-            summary = sweeps.sweep_vhip(
-                args.out,
-                controller=args.controller,
-                z_f=args.z_f,
-                g=args.g,
-                duration=args.duration,
-                max_leg_force=args.max_leg_force,
-                max_leg_length=args.max_leg_length,
-                **common,
-            )
+            names = ("controller", "z_f", "g", "duration", "max_leg_force", "max_leg_length")
+            summary = sweeps.sweep_vhip(args.out, **options_of(args, names), **common)
         else:
-            summary = sweeps.sweep_lip(
-                args.out,
-                steps=args.steps,
-                z0=args.z0,
-                g=args.g,
-                r_foot=args.r_foot,
-                l_max=args.l_max,
-                dt_step=args.dt_step,
-                settle=args.settle,
-                **common,
-            )
+            names = ("steps", "z0", "g", "r_foot", "l_max", "dt_step", "settle")
+            summary = sweeps.sweep_lip(args.out, **options_of(args, names), **common)
     if dist.is_main():
         emit(args, summary, _human(summary, args.out))
     return 0

@@ -22,6 +22,7 @@ from jaxloco.commands._common import (
     add_json_flag,
     bounded_int,
     emit,
+    options_of,
     positive_float,
     write_json,
 )
@@ -249,13 +250,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {str(out)!r} exists and is not a folder")
     s = study.run(
         out=out,
-        samples=args.samples,
-        g=args.g,
         z_f=args.z_final,
-        seed=args.seed,
-        duration=args.duration,
-        dt=args.dt,
         progress=not args.no_progress,
+        **options_of(args, ("samples", "g", "seed", "duration", "dt")),
     )
     if not args.no_figures:
         ratios = {k: s[f"velocity_ratio_{k}"] for k in study.CONTROLLERS}
