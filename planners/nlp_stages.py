@@ -16,6 +16,8 @@ import time
 import casadi as ca
 import numpy as np
 
+from .nlp_points import guess_footholds, walking_guess
+
 IPOPT_OPTIONS = {
     "tol": 1e-6,
     "constr_viol_tol": 1e-9,
@@ -87,13 +89,32 @@ def run_ipopt(solver, x0, lbx, ubx, lbg, ubg, p=None) -> dict:
 class StagedSolve:
     """Solve and stage logic shared by the fixed-sequence NLPs.
 
-    A subclass provides ``lbx``, ``ubx``, ``lbg``, ``ubg``, the row family names
-    ``_gname``, ``initial_guess()``, ``add_torque_balance()``, ``minlp_values(x)`` and
-    ``_ipopt(objective, opts, lbg, ubg) -> (solver, lbg, ubg, p)``; ``kind`` names it in
-    the search's report.
+    A subclass provides ``problem``, ``seq``, ``lbx``, ``ubx``, ``lbg``, ``ubg``, the row
+    family names ``_gname``, ``add_torque_balance()``, ``minlp_values(x)``,
+    ``_set_guess(x0, r, new, dts, com, fbar, cop)`` (writes a walking guess into its own
+    variable layout) and ``_ipopt(objective, opts, lbg, ubg) -> (solver, lbg, ubg, p)``;
+    ``kind`` names it in the search's report.
     """
 
     kind = "staged"
+
+    def initial_guess(
+        self,
+        height: float = 0.95,
+        dt0: float = 1.0,
+        lateral: float = 0.15,
+        footholds: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """A walking-like start: CoM through the midpoints of the footholds (Catmull-Rom).
+
+        Footholds: region centres shifted to the contact's side, or ``footholds`` (world,
+        ``(P, J, 3)``, e.g. from :func:`footholds_global`) where given. Variables the guess
+        does not set start at the value in their bounds nearest zero.
+        """
+        x0 = np.clip(np.zeros(len(self.lbx)), self.lbx, self.ubx)
+        r, new = guess_footholds(self.problem.scenario, self.seq, lateral, footholds)
+        self._set_guess(x0, r, new, *walking_guess(self.problem, self.seq, r, height, dt0))
+        return np.clip(x0, self.lbx, self.ubx)
 
     def least_squares(self, x0, time_limit=None, verbose=False) -> dict:
         """The least-squares stage on the torque-balance residual (5.3), from ``x0``.

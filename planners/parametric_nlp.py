@@ -13,7 +13,7 @@ import numpy as np
 
 from jaxloco import bezier
 
-from .nlp_points import guess_footholds, minlp_values, walking_guess
+from .nlp_points import minlp_values
 from .nlp_stages import (
     RESIDUAL_MAX_ITER,
     StagedSolve,
@@ -324,22 +324,12 @@ class BoundSequenceNLP(StagedSolve):
         self.torque = True
         self._set_rows()
 
-    def initial_guess(
-        self,
-        height: float = 0.95,
-        dt0: float = 1.0,
-        lateral: float = 0.15,
-        footholds: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """The walking-like start of :meth:`SequenceNLP.initial_guess`."""
+    def _set_guess(self, x0, r, new, dts, com, fbar, cop) -> None:
         par = self.parent
         n_p, n_c = par.shape
-        x0 = np.clip(np.zeros(len(self.lbx)), self.lbx, self.ubx)
-        r, new = guess_footholds(self.problem.scenario, self.seq, lateral, footholds)
         for i, j in np.ndindex(n_p, n_c):
             rg = self.problem.scenario.regions[self.region[i, j]]
             x0[par._i_u[i, j]] = rg.to_local(r[i, j])[:2]
-        dts, com, fbar, cop = walking_guess(self.problem, self.seq, r, height, dt0)
         ok = par._i_c >= 0
         x0[par._i_c[ok]] = com[ok]
         if par._i_dt is not None:
@@ -348,7 +338,6 @@ class BoundSequenceNLP(StagedSolve):
             if self.seq[i, j] != SWING:
                 x0[par._i_f[i, j]] = fbar[i, j]
                 x0[par._i_q[i, j]] = np.broadcast_to(cop[i, j], (4, 2))
-        return np.clip(x0, self.lbx, self.ubx)
 
     def _ipopt(self, objective: str | None, opts: dict, lbg, ubg):
         torque = self.torque and objective != "torque_residual"

@@ -15,7 +15,7 @@ import numpy as np
 
 from jaxloco import bezier
 
-from .nlp_points import guess_footholds, minlp_values, walking_guess
+from .nlp_points import minlp_values
 from .nlp_stages import StagedSolve
 from .regions import SWING, bounds_box, local_vertices
 
@@ -250,31 +250,17 @@ class SequenceNLP(StagedSolve):
         )
         return np.asarray(fn(xs)).reshape(np.asarray(arr, dtype=object).shape)
 
-    def initial_guess(
-        self,
-        height: float = 0.95,
-        dt0: float = 1.0,
-        lateral: float = 0.15,
-        footholds: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """A walking-like start: CoM through the midpoints of the footholds (Catmull-Rom).
-
-        Footholds: region centres shifted to the contact's side, or ``footholds`` (world,
-        ``(P, J, 3)``, e.g. from :func:`footholds_global`) where given.
-        """
+    def _set_guess(self, x0, r, new, dts, com, fbar, cop) -> None:
         n_p, n_c = self.seq.shape
-        x0 = np.clip(np.zeros(len(self._x)), self.lbx, self.ubx)
 
         def setv(sym, val):
             if isinstance(sym, ca.SX) and sym.is_symbolic():
                 x0[self._index[sym.name()]] = val
 
-        r, new = guess_footholds(self.problem.scenario, self.seq, lateral, footholds)
         for i, j in np.ndindex(n_p, n_c):
             if new[i, j] is not None:
                 for a in range(2):
                     setv(self.u[i, j, a], new[i, j][a])
-        dts, com, fbar, cop = walking_guess(self.problem, self.seq, r, height, dt0)
         for idx in np.ndindex(*com.shape):
             setv(self.c[idx], com[idx])
         for i in range(n_p):
@@ -286,7 +272,6 @@ class SequenceNLP(StagedSolve):
                         setv(self.fbar[i, j][idx], fbar[i, j][idx])
                     for idx in np.ndindex(4, 2):
                         setv(self.q[i, j][idx], cop[i, j, idx[1]])
-        return np.clip(x0, self.lbx, self.ubx)
 
     def _ipopt(self, objective: str | None, opts: dict, lbg, ubg):
         key = (objective, tuple(sorted(opts.items())))
