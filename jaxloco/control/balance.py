@@ -448,7 +448,17 @@ class StandingController:
         aux = dict(com=com, icp=xi, cop_des=cop_des, pts=pts, basis=basis, ldot_des=ldot_des)
         return qp, aux
 
-    def _solve(self, qp, warm):
+    def solve(self, qp, warm):
+        """Solve the momentum QP (3.3.3) with this controller's solver and formulation.
+
+        Args:
+          qp: the :class:`~jaxloco.control.momentum.MomentumQP` of :meth:`build_qp`.
+          warm: the solver's warm start (``ControllerState.warm``).
+
+        Returns:
+          ``(x, warm, qinfo)``: the solution ``(vdot, rho)``, the next warm start and a
+          :class:`~jaxloco.control.momentum.QPInfo`.
+        """
         nv = self.robot.nv
         options = dict(self.qp_options)
         solve = momentum.solve
@@ -459,21 +469,28 @@ class StandingController:
             options.setdefault("diagonal_tail", qp.q.shape[-1] - nv)
         return solve(qp, warm, solver=self.solver, max_iter=self.max_iter, tol=self.tol, **options)
 
-    def tick(self, params: StandingParams, cstate: ControllerState, obs: RobotObs):
-        """:meth:`step` that also returns the QP and intermediate terms.
+    def torques(self, qp, x, terms: Terms, basis):
+        """Actuator torques from the QP solution by inverse dynamics (3.3.4).
+
+        The multipliers are clipped to the QP's box ``[0, rho_max]``, the contact forces
+        (3.13) applied at the contact points, and :func:`jaxloco.robot.rnea` evaluated
+        with the QP's accelerations.
+
+        Args:
+          qp: the solved :class:`~jaxloco.control.momentum.MomentumQP`; x: its solution.
+          terms: the tick's :class:`Terms`.
+          basis: ``(8, N_RAYS, 3)`` friction-cone bases of the contact points.
 
         Returns:
-          ``(cstate, ctrl, info, extras)``; ``extras`` holds ``qp``, ``x`` (QP solution),
-          ``terms`` (:class:`Terms`), ``pts``, and ``tau_full`` (``(nv,)`` inverse-dynamics
-          output before clipping, floating-base residual first).
+          ``(ctrl, forces, vdot, tau_full, saturated)``: ``(nu,)`` torques clipped to
+          :attr:`ctrl_range` (zero if any is non-finite), ``(8, 3)`` contact forces,
+          ``(nv,)`` accelerations, ``(nv,)`` inverse-dynamics output before clipping
+          (floating-base residual first), and whether some torque hit its limit.
         """
         robot = self.robot
-        terms = self.terms(obs)
-        qp, aux = self.build_qp(params, terms)
-        x, warm, qinfo = self._solve(qp, cstate.warm)
         vdot, rho = momentum.split(x, robot.nv)
         rho = jnp.clip(rho, 0.0, qp.ub[robot.nv :])
-        forces = ct.contact_forces(aux["basis"], rho.reshape(len(CORNER_SITES), ct.N_RAYS))
+        forces = ct.contact_forces(basis, rho.reshape(len(CORNER_SITES), ct.N_RAYS))
         wrenches = {
             s: jnp.concatenate([forces[i], jnp.zeros_like(forces[i])])
             for i, s in enumerate(CORNER_SITES)
@@ -484,6 +501,20 @@ class StandingController:
         lo, hi = self.ctrl_range
         ctrl = jnp.clip(tau, lo, hi)
         ctrl = jnp.where(jnp.all(jnp.isfinite(ctrl)), ctrl, 0.0)
+        return ctrl, forces, vdot, tau_full, jnp.any((tau <= lo) | (tau >= hi))
+
+    def tick(self, params: StandingParams, cstate: ControllerState, obs: RobotObs):
+        """:meth:`step` that also returns the QP and intermediate terms.
+
+        Returns:
+          ``(cstate, ctrl, info, extras)``; ``extras`` holds ``qp``, ``x`` (QP solution),
+          ``terms`` (:class:`Terms`), ``pts``, and ``tau_full`` (``(nv,)`` inverse-dynamics
+          output before clipping, floating-base residual first).
+        """
+        terms = self.terms(obs)
+        qp, aux = self.build_qp(params, terms)
+        x, warm, qinfo = self.solve(qp, cstate.warm)
+        ctrl, forces, vdot, tau_full, saturated = self.torques(qp, x, terms, aux["basis"])
         f_t = jnp.linalg.norm(forces[:, :2], axis=-1)
         info = TickInfo(
             com=aux["com"],
@@ -496,7 +527,7 @@ class StandingController:
             qp=qinfo,
             ldot_des=aux["ldot_des"],
             vdot=vdot,
-            saturated=jnp.any((tau <= lo) | (tau >= hi)),
+            saturated=saturated,
             cone_violation=jnp.max(f_t - params.mu * forces[:, 2]),
         )
         extras = dict(qp=qp, x=x, terms=terms, pts=aux["pts"], tau_full=tau_full)

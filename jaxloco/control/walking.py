@@ -33,7 +33,6 @@ Atlas monitors of :mod:`jaxloco.sim` read it) plus the references.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import NamedTuple
 
 import jax
@@ -48,7 +47,7 @@ from jaxloco import robot as rb
 from jaxloco.control import contacts as ct
 from jaxloco.control import cop_icp, footsteps, momentum, swing
 from jaxloco.control import tasks as tk
-from jaxloco.control.balance import FEET, StandingController, StandingParams
+from jaxloco.control.balance import FEET, StandingController, StandingParams, TickInfo
 from jaxloco.control.contacts import CORNER_SITES
 from jaxloco.control.obs import RobotObs
 
@@ -97,29 +96,7 @@ class WalkingState(NamedTuple):
     swing_q0: jax.Array
 
 
-class WalkingInfo(NamedTuple):
-    """What one walking tick declares: :class:`~jaxloco.control.TickInfo`'s fields
-    (``com_ref`` is ``(xi_r, z_des)``) plus the references and the schedule.
-
-    Attributes:
-      icp_ref, icp_ref_dot, cop_ref: ``(2,)`` references of 3.4.3 at this tick.
-      replanned: bool, the CoP/ICP QP was solved this tick; plan_converged: its status.
-      step: ``()`` current or next step; in_swing: bool; active: ``(2,)`` contact schedule.
-      sole_pos: ``(2, 3)`` measured sole positions.
-    """
-
-    com: jax.Array
-    com_ref: jax.Array
-    icp: jax.Array
-    cop: jax.Array
-    cop_des: jax.Array
-    forces: jax.Array
-    tau: jax.Array
-    qp: momentum.QPInfo
-    ldot_des: jax.Array
-    vdot: jax.Array
-    saturated: jax.Array
-    cone_violation: jax.Array
+class _WalkingReferences(NamedTuple):
     icp_ref: jax.Array
     icp_ref_dot: jax.Array
     cop_ref: jax.Array
@@ -129,6 +106,24 @@ class WalkingInfo(NamedTuple):
     in_swing: jax.Array
     active: jax.Array
     sole_pos: jax.Array
+
+
+# TickInfo's fields first, so that whatever reads a standing tick's info reads this one.
+WalkingInfo = NamedTuple(
+    "WalkingInfo",
+    [(f, TickInfo.__annotations__[f]) for f in TickInfo._fields]
+    + [(f, _WalkingReferences.__annotations__[f]) for f in _WalkingReferences._fields],
+)
+WalkingInfo.__doc__ = """What one walking tick declares: :class:`~jaxloco.control.TickInfo`'s fields
+(``com_ref`` is ``(xi_r, z_des)``) plus the references and the schedule.
+
+Attributes:
+  icp_ref, icp_ref_dot, cop_ref: ``(2,)`` references of 3.4.3 at this tick.
+  replanned: bool, the CoP/ICP QP was solved this tick; plan_converged: its status.
+  step: ``()`` current or next step; in_swing: bool; active: ``(2,)`` contact schedule.
+  sole_pos: ``(2, 3)`` measured sole positions.
+"""
+WalkingInfo.__module__ = __name__
 
 
 def mat_to_quat(R) -> jax.Array:
@@ -390,9 +385,8 @@ class WalkingController:
             c_vdot=st.c_vdot,
             c_rho=st.c_rho,
         )
-        x, warm, qinfo = self._solve(qp, cstate.warm)
-        ctrl, forces, vdot, tau = self._torques(qp, x, terms, basis)
-        lo, hi = self.standing.ctrl_range
+        x, warm, qinfo = self.standing.solve(qp, cstate.warm)
+        ctrl, forces, vdot, _, saturated = self.standing.torques(qp, x, terms, basis)
         f_t = jnp.linalg.norm(forces[:, :2], axis=-1)
         sole_ids = np.array([robot.site_id(s) for s in FEET])
         info = WalkingInfo(
@@ -406,7 +400,7 @@ class WalkingController:
             qp=qinfo,
             ldot_des=ldot_des,
             vdot=vdot,
-            saturated=jnp.any((tau <= lo) | (tau >= hi)),
+            saturated=saturated,
             cone_violation=jnp.max(f_t - st.mu * forces[:, 2]),
             icp_ref=xi_r,
             icp_ref_dot=xid_r,
@@ -419,34 +413,6 @@ class WalkingController:
             sole_pos=data.site_pos[sole_ids],
         )
         return WalkingState(warm, ref, n_lift, swing_p0, swing_q0), ctrl, info
-
-    def _solve(self, qp, warm):
-        s = self.standing
-        options = dict(s.qp_options)
-        if s.formulation == "condensed":
-            solve = functools.partial(momentum.solve_condensed, nv=self.robot.nv)
-        else:
-            solve = momentum.solve
-            if s.solver == "jaxloco":
-                options.setdefault("diagonal_tail", qp.q.shape[-1] - self.robot.nv)
-        return solve(qp, warm, solver=s.solver, max_iter=s.max_iter, tol=s.tol, **options)
-
-    def _torques(self, qp, x, terms, basis):
-        """Inverse dynamics (3.3.4) with the QP's accelerations and contact forces."""
-        robot = self.robot
-        vdot, rho = momentum.split(x, robot.nv)
-        rho = jnp.clip(rho, 0.0, qp.ub[robot.nv :])
-        forces = ct.contact_forces(basis, rho.reshape(len(CORNER_SITES), ct.N_RAYS))
-        wrenches = {
-            s: jnp.concatenate([forces[i], jnp.zeros_like(forces[i])])
-            for i, s in enumerate(CORNER_SITES)
-        }
-        tau = (rb.rnea(robot, terms.data, vdot, wrenches) - terms.data.passive)[
-            self.standing.actuator_dofs
-        ]
-        lo, hi = self.standing.ctrl_range
-        ctrl = jnp.clip(tau, lo, hi)
-        return jnp.where(jnp.all(jnp.isfinite(ctrl)), ctrl, 0.0), forces, vdot, tau
 
 
 __all__ = [
