@@ -45,6 +45,16 @@ def _require_iree():
         )
 
 
+def _stablehlo_source(path) -> Path:
+    """The StableHLO file of the artifact folder ``path`` (``ValueError`` if it is missing)."""
+    _require_iree()
+    path = Path(path)
+    source = path / read_manifest(path)["files"]["stablehlo"]
+    if not source.is_file():
+        raise ValueError(f"{str(path)!r}: the StableHLO module {source.name!r} is missing")
+    return source
+
+
 def compile_artifact(path, *, target_cpu: str = "host") -> bytes:
     """The IREE VM flatbuffer of an artifact's StableHLO (llvm-cpu, ``target_cpu``).
 
@@ -52,12 +62,7 @@ def compile_artifact(path, *, target_cpu: str = "host") -> bytes:
       path: an artifact folder of :func:`jaxloco.control.export`.
       target_cpu: LLVM CPU name (``"host"``: this machine's CPU and features).
     """
-    _require_iree()
-    path = Path(path)
-    manifest = read_manifest(path)
-    source = path / manifest["files"]["stablehlo"]
-    if not source.is_file():
-        raise ValueError(f"{str(path)!r}: the StableHLO module {source.name!r} is missing")
+    source = _stablehlo_source(path)
     return _ireec.compile_file(
         str(source),
         target_backends=[TARGET],
@@ -83,12 +88,8 @@ def cached_vmfb(path, *, target_cpu: str = "host") -> bytes:
     version, ``target_cpu`` and (for ``"host"``) this CPU's model and features, so a copy
     of the folder on another machine compiles again. An unwritable folder is not cached.
     """
-    _require_iree()
     path = Path(path)
-    manifest = read_manifest(path)
-    source = path / manifest["files"]["stablehlo"]
-    if not source.is_file():
-        raise ValueError(f"{str(path)!r}: the StableHLO module {source.name!r} is missing")
+    source = _stablehlo_source(path)
     key = hashlib.sha256(source.read_bytes())
     key.update(importlib.metadata.version("iree-base-compiler").encode())
     key.update(target_cpu.encode())
