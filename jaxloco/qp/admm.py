@@ -78,7 +78,7 @@ def make_step(sq: ScaledQP, sigma, alpha, refine: int, tail: int) -> Callable:
     penalty never multiplies data: ``A x̃ - b = (μ - y_eq) / ρ_eq`` gives the equality dual
     update, and their ``z`` stays at ``b``.
     """
-    me = sq.n_eq
+    me = sq.A.shape[0]
     n = sq.q.shape[0]
     h = n - tail
     bs = sq.l[:me]

@@ -29,7 +29,7 @@ def polish(prob: Problem, sq: ScaledQP, x, z, y, iters: int, tol):
         ``(x, z, y, err)``: the scaled candidate and its KKT error normalised by the
         tolerances (``< 1`` means converged).
     """
-    ls, us, is_eq, me = sq.l, sq.u, prob.is_eq, sq.n_eq
+    ls, us, is_eq, me = sq.l, sq.u, prob.is_eq, prob.n_eq
     dt = x.dtype
     lower = jnp.isfinite(ls) & ((z - ls) < -y)
     upper = jnp.isfinite(us) & ((us - z) < y)

@@ -73,10 +73,6 @@ class ScaledQP(NamedTuple):
     E: jax.Array
     c: jax.Array
 
-    @property
-    def n_eq(self) -> int:
-        return self.A.shape[0]
-
     def mul_C(self, x):
         """``C̃ x`` for all rows ``[A; G; I]``."""
         return jnp.concatenate([self.C @ x, self.B * x])
