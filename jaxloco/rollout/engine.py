@@ -225,7 +225,10 @@ def batched(
     Args:
       plant, controller, monitor, duration: as in :func:`rollout`.
       param_axes: which ``params`` leaves are per world (see :func:`rollout`).
-      n_steps, trajectory, decimation, unroll: as in :func:`rollout`.
+      n_steps: scan length (default ``plant.n_steps(duration)``).
+      trajectory: also return the states after every ``decimation``-th step.
+      decimation: recording stride of the trajectory.
+      unroll: scan unroll factor (speed only).
     """
     spec = _make_spec(plant, controller, monitor, duration, n_steps, trajectory, decimation, unroll)
     leaves, treedef = _flat_axes(param_axes)
@@ -288,10 +291,7 @@ def rollout(
     duration: float,
     *,
     param_axes=None,
-    n_steps: int | None = None,
-    trajectory: bool = False,
-    decimation: int = 1,
-    unroll: int = 1,
+    **options,
 ) -> RolloutResult:
     """Roll out a batch of worlds under a protocol controller for a horizon.
 
@@ -313,10 +313,7 @@ def rollout(
       param_axes: ``jax.vmap``-style ``in_axes`` for ``params``: a pytree prefix of
         ``params`` with ``0`` where a leaf is per world (leading axis ``B``) and ``None``
         where it is shared; ``None`` (default): every leaf is shared, whatever its shape.
-      n_steps: scan length (default ``plant.n_steps(duration)``).
-      trajectory: also return the states after every ``decimation``-th step.
-      decimation: recording stride of the trajectory.
-      unroll: scan unroll factor (speed only).
+      **options: ``n_steps``, ``trajectory``, ``decimation``, ``unroll`` of :func:`batched`.
 
     Returns:
       a :class:`RolloutResult`.
@@ -328,9 +325,9 @@ def rollout(
     x0 = jax.tree.map(jnp.asarray, x0)
     b = n_worlds(x0)
     check_param_axes(params, param_axes, b)
-    spec = _make_spec(plant, controller, monitor, duration, n_steps, trajectory, decimation, unroll)
-    leaves, treedef = _flat_axes(param_axes)
-    return _rollout_jit(spec, leaves, treedef, params, x0)
+    run = batched(plant, controller, monitor, duration, param_axes=param_axes, **options)
+    # The same program as ``batched``'s, jitted with its static part (spec, axes) as keys.
+    return _rollout_jit(*run.args, params, x0)
 
 
 __all__ = [
