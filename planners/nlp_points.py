@@ -2,8 +2,8 @@
 
 The walking-like start shared by both NLP builders (footholds at the region centres shifted
 to the contact's side, the CoM through the foothold midpoints, forces shared by the
-stance contacts) and the map from an NLP point back to every variable of the MINLP, which
-SCIP then checks on the original model.
+stance contacts), the rows of a piece's CoM dynamics, and the map from an NLP point back to
+every variable of the MINLP, which SCIP then checks on the original model.
 """
 
 from __future__ import annotations
@@ -13,6 +13,27 @@ import numpy as np
 from jaxloco import bezier
 
 from .regions import SWING, local_vertices
+
+
+def piece_dynamics(c, forces, g, dtsq):
+    """A piece's CoM derivatives and its dynamics rows (5.4.4), ``c'' - (g + ftot) dt^2``.
+
+    Args:
+      c: the piece's CoM control points, ``(4, 3)`` (numbers or CasADi expressions).
+      forces: its contacts' force control points, each ``(2, 3)``.
+      g: gravity, ``(3,)``.
+      dtsq: the piece's squared duration.
+
+    Returns:
+      ``(c1, c2, ftot, rows)``: the Bezier derivatives of ``c`` (of duration-scaled time), the
+      total force and the six rows (per force control point and axis) that are zero on
+      the dynamics.
+    """
+    c1 = bezier.derivative(c)
+    c2 = bezier.derivative(c1)
+    ftot = sum(forces)
+    rows = [c2[l, a] - (float(g[a]) + ftot[l, a]) * dtsq for l in range(2) for a in range(3)]
+    return c1, c2, ftot, rows
 
 
 def guess_footholds(sc, seq: np.ndarray, lateral: float = 0.15, footholds=None):
@@ -151,4 +172,4 @@ def minlp_values(problem, seq, dt, cv, rv, pv, fv) -> dict:
     return vals
 
 
-__all__ = ["guess_footholds", "minlp_values", "walking_guess"]
+__all__ = ["guess_footholds", "minlp_values", "piece_dynamics", "walking_guess"]

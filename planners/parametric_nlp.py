@@ -13,7 +13,7 @@ import numpy as np
 
 from jaxloco import bezier
 
-from .nlp_points import minlp_values
+from .nlp_points import minlp_values, piece_dynamics
 from .nlp_stages import (
     RESIDUAL_MAX_ITER,
     StagedSolve,
@@ -147,12 +147,9 @@ class ParametricSequenceNLP:
                     row("friction", fx * fx + fy * fy - mu * mu * fz * fz, i, j, l)
         tau = []
         for i in range(n_p):
-            c1 = bezier.derivative(c[i])
-            c2 = bezier.derivative(c1)
-            ftot = sum(f[i, j] for j in range(n_c))
-            for l in range(2):
-                for a in range(3):
-                    row("dyn", c2[l, a] - (float(g[a]) + ftot[l, a]) * dtsq[i], i)
+            c1, c2, ftot, dyn = piece_dynamics(c[i], [f[i, j] for j in range(n_c)], g, dtsq[i])
+            for e in dyn:
+                row("dyn", e, i)
             t_i = -bezier.cross(c[i], ftot)
             for j in range(n_c):
                 t_i = t_i + bezier.cross(p[i, j], f[i, j])

@@ -15,7 +15,7 @@ import numpy as np
 
 from jaxloco import bezier
 
-from .nlp_points import minlp_values
+from .nlp_points import minlp_values, piece_dynamics
 from .nlp_stages import StagedSolve
 from .regions import SWING, bounds_box, local_vertices
 
@@ -136,12 +136,9 @@ class SequenceNLP(StagedSolve):
                     fx, fy, fz = fbar[i, j, l]
                     bound("friction", fx * fx + fy * fy - rg.mu**2 * fz * fz, -np.inf, 0.0)
         for i in range(n_p):
-            c1 = bezier.derivative(c[i])
-            c2 = bezier.derivative(c1)
-            ftot = sum(f[i, j] for j in range(n_c))
-            for l in range(2):
-                for a in range(3):
-                    bound("dyn", c2[l, a] - (float(g[a]) + ftot[l, a]) * dtsq[i], 0.0, 0.0)
+            c1, c2, ftot, dyn = piece_dynamics(c[i], [f[i, j] for j in range(n_c)], g, dtsq[i])
+            for e in dyn:
+                bound("dyn", e, 0.0, 0.0)
             self._torque_terms.append(
                 (c[i], ftot, [(p[i, j], f[i, j]) for j in range(n_c) if self.seq[i, j] != SWING])
             )
