@@ -62,7 +62,7 @@ from jaxloco.sweeps.plants import (
     vhip_switch_controller,
 )
 from jaxloco.sweeps.plot import plot_vhip, scatter
-from jaxloco.sweeps.runner import columns, run_sweep
+from jaxloco.sweeps.runner import columns, run_box_sweep, run_sweep
 from jaxloco.sweeps.sampling import (
     MAX_SAMPLES,
     SAMPLERS,
@@ -143,6 +143,7 @@ __all__ = [
     "plot_vhip",
     "read_manifest",
     "read_outcomes",
+    "run_box_sweep",
     "run_sweep",
     "scatter",
     "sweep_lip",

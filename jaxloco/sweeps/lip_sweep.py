@@ -24,7 +24,7 @@ from jaxloco.rollout.engine import Monitor, Plant, batched
 from jaxloco.sweeps import plants
 from jaxloco.sweeps.boundary import near_boundary, perturbations
 from jaxloco.sweeps.plot import scatter
-from jaxloco.sweeps.runner import run_sweep
+from jaxloco.sweeps.runner import run_box_sweep
 from jaxloco.sweeps.sampling import check_samples, make_sampler, parse_box
 
 LIP_STATE = ("c_x", "cd_x")
@@ -353,15 +353,7 @@ def sweep_lip(
     dt_eff = None if backend == "jax" else float(dt or plants.LIP_MJX_TIMESTEP)
     fn = lip_chunk_fn(backend, steps, dt_eff, sub_eff, float(duration), b.free, float(margin))
     params = lip_params(z0, g, r_foot, l_max, dt_step, float(steps))
-    config = {
-        "model": "lip",
-        "backend": backend,
-        "steps": steps,
-        "samples": s.n_samples,
-        "sampler": s.kind,
-        "seed": s.seed,
-        "grid_shape": list(s.grid_shape),
-        "box": b.as_dict(),
+    model = {
         "z0": z0,
         "g": g,
         "r_foot": r_foot,
@@ -371,7 +363,6 @@ def sweep_lip(
         "dt": dt_eff,
         "substeps": sub_eff,
         "margin": margin,
-        "dtype": "float32",
     }
 
     def plot_fn(path, sub):
@@ -399,19 +390,11 @@ def sweep_lip(
             "closed form |xi - foot| <= d_N",
         )
 
-    return run_sweep(
-        out,
-        config=config,
-        fn=fn,
-        params=params,
-        sampler=s,
-        state_names=LIP_STATE,
-        chunk_size=chunk_size,
-        overwrite=overwrite,
-        progress=progress,
-        plot=plot_fn if plot else None,
-        devices=devices,
-    )
+    return run_box_sweep(
+        out, head={"model": "lip", "backend": backend, "steps": steps}, tail=model, sampler=s,
+        box=b, fn=fn, params=params, state_names=LIP_STATE, plot=plot_fn if plot else None,
+        chunk_size=chunk_size, overwrite=overwrite, progress=progress, devices=devices,
+    )  # fmt: skip
 
 
 __all__ = [

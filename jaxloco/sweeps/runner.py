@@ -21,7 +21,7 @@ from jaxloco.rollout import chunks
 from jaxloco.rollout import distributed as dist
 from jaxloco.sweeps import store
 from jaxloco.sweeps.boundary import add_counts, agreement_counts, agreement_summary
-from jaxloco.sweeps.sampling import Sampler
+from jaxloco.sweeps.sampling import Box, Sampler
 
 # Rows kept in memory for the plot: about this many, evenly spaced in sample index.
 _PLOT_ROWS = 20_000
@@ -208,3 +208,50 @@ def run_sweep(
 
 
 __all__ = ["columns", "run_sweep"]
+
+
+def run_box_sweep(
+    out_dir,
+    *,
+    head: dict,
+    tail: dict,
+    sampler: Sampler,
+    box: Box,
+    fn: Callable,
+    params,
+    state_names,
+    plot: Callable | None,
+    chunk_size: int | None,
+    overwrite: bool,
+    progress: bool,
+    devices,
+) -> dict:
+    """:func:`run_sweep` of a model's sweep over ``sampler`` in ``box`` (float32 rollouts).
+
+    The sweep's config is ``head`` (model, back end, what selects the controller), the
+    sampler's fields (count, kind, seed, grid shape, box), then ``tail`` (the model's
+    parameters); the other arguments are those of :func:`run_sweep`.
+    """
+    config = {
+        **head,
+        "samples": sampler.n_samples,
+        "sampler": sampler.kind,
+        "seed": sampler.seed,
+        "grid_shape": list(sampler.grid_shape),
+        "box": box.as_dict(),
+        **tail,
+        "dtype": "float32",
+    }
+    return run_sweep(
+        out_dir,
+        config=config,
+        fn=fn,
+        params=params,
+        sampler=sampler,
+        state_names=state_names,
+        chunk_size=chunk_size,
+        overwrite=overwrite,
+        progress=progress,
+        plot=plot,
+        devices=devices,
+    )

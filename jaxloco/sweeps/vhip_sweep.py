@@ -18,7 +18,7 @@ from jaxloco.rollout.engine import batched
 from jaxloco.sweeps import plants
 from jaxloco.sweeps.boundary import near_boundary, perturbations
 from jaxloco.sweeps.plot import plot_vhip
-from jaxloco.sweeps.runner import run_sweep
+from jaxloco.sweeps.runner import run_box_sweep
 from jaxloco.sweeps.sampling import check_samples, make_sampler, parse_box
 
 VHIP_STATE = ("c_x", "c_z", "cd_x", "cd_z")
@@ -232,15 +232,7 @@ def sweep_vhip(
     sub_eff = None if backend == "jax" else (substeps or plants.MJX_SUBSTEPS)
     fn = vhip_chunk_fn(backend, float(dt_eff), sub_eff, float(duration), b.free, float(margin))
     params = plants.vhip_params(z_f, g, max_leg_force, max_leg_length, controller == "clipped")
-    config = {
-        "model": "vhip",
-        "backend": backend,
-        "controller": controller,
-        "samples": s.n_samples,
-        "sampler": s.kind,
-        "seed": s.seed,
-        "grid_shape": list(s.grid_shape),
-        "box": b.as_dict(),
+    model = {
         "z_f": z_f,
         "g": g,
         "duration": duration,
@@ -250,25 +242,17 @@ def sweep_vhip(
         "max_leg_force": max_leg_force,
         "max_leg_length": max_leg_length,
         "tolerance": vhip.DEFAULT_TOLERANCE._asdict(),
-        "dtype": "float32",
     }
 
     def plot_fn(path, sub):
         return plot_vhip(path, sub, b, z_f, g, controller, backend)
 
-    return run_sweep(
-        out,
-        config=config,
-        fn=fn,
-        params=params,
-        sampler=s,
-        state_names=VHIP_STATE,
-        chunk_size=chunk_size,
-        overwrite=overwrite,
-        progress=progress,
-        plot=plot_fn if plot else None,
-        devices=devices,
-    )
+    return run_box_sweep(
+        out, head={"model": "vhip", "backend": backend, "controller": controller}, tail=model,
+        sampler=s, box=b, fn=fn, params=params, state_names=VHIP_STATE,
+        plot=plot_fn if plot else None, chunk_size=chunk_size, overwrite=overwrite,
+        progress=progress, devices=devices,
+    )  # fmt: skip
 
 
 __all__ = [
