@@ -24,7 +24,7 @@ CHEAP_RUNS = {
     "vhip-roa": ["--samples", "64", "--no-figures", "--no-progress", "--duration", "2"],
     "sweep": ["vhip", "--backend", "jax", "--samples", "64", "--no-progress", "--no-plot"],
     "plan": ["--check", str(PLAN)],
-    "stand": ["--batch", "2", "--duration", "0.1", "--no-render"],
+    "stand": ["--batch", "2", "--duration", "0.1", "--push-duration", "0.02", "--no-render"],
 }
 # Each command's own tests check its --json document in-process (make test); here every
 # command runs as a process of its own, which proves stdout holds that document and nothing
