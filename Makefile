@@ -23,7 +23,7 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxloco vhip-roa --out results/vhip_roa --samples 20000
 
 test: $(STAMP)
-	$(PY) -m pytest -q -m "not slow and not gpu"
+	$(PY) -m pytest -q -n $${JAXLOCO_TEST_WORKERS:-2} --dist loadfile -m "not slow and not gpu"
 
 # The slow tests include offscreen rendering: EGL unless MUJOCO_GL says otherwise (Mesa's
 # software EGL works on CPU machines; the test skips itself where no context opens).
